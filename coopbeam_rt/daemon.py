@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
 import signal
 import time
@@ -32,6 +33,7 @@ from coopbeam_rt.control import trajectory as traj
 from coopbeam_rt.estimation import Estimator
 from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
+from coopbeam_rt.run_metrics import RunMetrics
 from coopbeam_rt.safety import SafetyLatch, State
 from hal.base import HalError
 from hal.frame import Command
@@ -56,6 +58,7 @@ class RunOptions:
     out_dir: Path = Path("runs")
     telemetry: str = "off"  # off | rrd:PATH | spawn | grpc:URL
     realtime: bool = True  # SCHED_FIFO etc. where permitted (wall clock only)
+    cpus: Optional[list[int]] = None  # the loop's CPUs (wall clock); None: the last allowed CPU
     seed: Optional[int] = None
     faults: list = field(default_factory=list)  # extra emulator fault specs (sim)
 
@@ -121,8 +124,10 @@ class Daemon:
         self.hal = self._open_hal()
         self._stop_requested: Optional[str] = None
         self.run_dir = new_run_dir(opts.out_dir)
-        self.log_rows: list[tuple] = []
-        self.true_rows: list = []  # sim: the emulator's true midpoint, for the true-pose RMSE
+        # the summary's RMSE and deflection as running sums: constant memory however long the
+        # run (a growing per-tick log would also fault in fresh locked pages inside ticks)
+        self.metrics = RunMetrics(track_from_s=opts.approach_s)
+        self.loop_cpus, self.helper_cpus = self._cpu_plan()
         self.faults: list[str] = []
         self.telemetry = None
         from coopbeam_rt.rt.notify import WatchdogPinger, notifier_from_environment
@@ -133,6 +138,21 @@ class Daemon:
         self.realtime_report = None
 
     # --- set-up -----------------------------------------------------------------------------
+    def _cpu_plan(self) -> tuple[Optional[list[int]], Optional[list[int]]]:
+        """(loop CPUs, helper CPUs) for a real-time wall-clock run: the loop (and the in-process
+        emulator it steps) on the last allowed CPU, the telemetry process on the others. On a
+        PREEMPT_NONE kernel an RT task that wakes on a CPU where another process is inside a
+        system call waits for that call to reach a preemption point: keep them apart."""
+        o = self.opts
+        if o.clock != "wall" or not o.realtime:
+            return None, None
+        allowed = sorted(os.sched_getaffinity(0))
+        loop = sorted(o.cpus) if o.cpus else ([allowed[-1]] if len(allowed) >= 2 else None)
+        if loop is None:
+            return None, None
+        helpers = [c for c in allowed if c not in loop]
+        return loop, helpers or None
+
     def _open_hal(self):
         o = self.opts
         if o.backend == "sim":
@@ -173,7 +193,8 @@ class Daemon:
             spec = f"rrd:{self.run_dir / 'telemetry.rrd'}"
         self.ring = TelemetryRing.create(default_schema(), capacity=8192, meta={
             "scene": SceneGeometry.from_config(self.cfg).to_dict(), "run_name": self.run_dir.name})
-        self.telemetry = start_telemetry(self.ring, spec)
+        cpus = ",".join(map(str, self.helper_cpus)) if self.helper_cpus else None
+        self.telemetry = start_telemetry(self.ring, spec, cpus=cpus)
         self._tv = {name: self.ring.view(name) for name in (
             "mid_des", "mid_act", "err", "q", "tau", "duty", "vfc_force", "weight_norm")}
         self._ti = {name: self.ring.index(name) for name in (
@@ -189,8 +210,7 @@ class Daemon:
         v["tau"][...] = self.controller.tau
         v["duty"][...] = self.cmd.duty
         v["vfc_force"][...] = self.controller.f_vfc
-        v["weight_norm"][0] = self.controller.fatacs[0].weight_norm()
-        v["weight_norm"][1] = self.controller.fatacs[1].weight_norm()
+        v["weight_norm"][...] = self.controller.weight_norms
         si = self.hal._strain
         row[i["strain_v"]] = frame.raw_ai[si[0]][si[1]] if si else 0.0
         row[i["deflection_m"]] = frame.deflection
@@ -270,8 +290,8 @@ class Daemon:
                 try:
                     from coopbeam_rt.rt.realtime import configure_realtime
 
-                    self.realtime_report = configure_realtime(priority=80, cpus=None, lock_memory=True,
-                                                              freeze_gc=True)
+                    self.realtime_report = configure_realtime(priority=80, cpus=self.loop_cpus,
+                                                              lock_memory=True, freeze_gc=True)
                 except ImportError:
                     pass
         self.latch.start()
@@ -281,6 +301,8 @@ class Daemon:
         ctl, est, drive, hal, latch, cmd = self.controller, self.estimator, self.drive, self.hal, self.latch, self.cmd
         perf = time.perf_counter
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
+        plant = self.rig.plant if self.rig is not None else None
+        metrics = self.metrics
         for _ in range(n_max):
             t = clock.t
             self._t = latch.t = t
@@ -310,13 +332,13 @@ class Daemon:
                 xd_des, xdd_des = np.zeros(3), np.zeros(3)
             tau = ctl.step(t, frame.q, est.joint_rates, x_des, xd_des, xdd_des, est.midpoint[2], est.vdot, dt,
                            prefused=self._prefused)
-            drive.duty(tau, ctl.qd_des, out=cmd.duty)  # back-EMF feed-forward on the reference speed
+            drive.duty_rows(ctl.tau_rows, ctl.qd_des_rows, out=cmd.duty)  # back-EMF feed-forward on the reference speed
             if ramp_t0 is not None:
                 k = max(0.0, 1.0 - (t - ramp_t0) / o.ramp_s)
                 cmd.duty *= k
                 if k == 0.0:
                     latch.stopped()
-            reason = (self.monitors.control(tau, cmd.duty, [f.weight_norm() for f in ctl.fatacs])
+            reason = (self.monitors.control(tau, cmd.duty, ctl.weight_norms)
                       or self.monitors.stuck(cmd.duty))
             if reason:
                 self._fault(reason)
@@ -335,9 +357,8 @@ class Daemon:
             stats.io.add(t_io)
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
-            self.log_rows.append((t, *x_des, *est.midpoint, frame.deflection, latch.state.value))
-            if self.rig is not None:
-                self.true_rows.append(self.rig.plant.midpoint())
+            metrics.add(t, x_des, est.midpoint, frame.deflection,
+                        plant.midpoint() if plant is not None else None)
             if latch.state is State.STOPPED:
                 break
             self.pinger.poll(t)
@@ -348,22 +369,18 @@ class Daemon:
 
     # --- summary ----------------------------------------------------------------------------
     def _summary(self, t_wall0: float) -> dict:
-        rows = np.array(self.log_rows) if self.log_rows else np.zeros((0, 9))
-        o = self.opts
-        track = rows[rows[:, 0] >= o.approach_s] if len(rows) else rows
-        err = track[:, 4:7] - track[:, 1:4] if len(track) else np.zeros((0, 3))
-        rmse = np.sqrt((err**2).mean(axis=0)).tolist() if len(err) else [math.nan] * 3
-        defl = rows[:, 7] if len(rows) else np.zeros(0)
+        o, m = self.opts, self.metrics
+        rmse = m.rmse
         summary = {
             "config": str(o.config),
             "backend": o.backend,
             "clock": o.clock,
             "rate_hz": 1.0 / self.dt,
-            "ticks": int(len(rows)),
+            "ticks": m.ticks,
             "rmse_x_m": rmse[0], "rmse_y_m": rmse[1], "rmse_theta_rad": rmse[2],
             "rmse_source": "estimated midpoint (the sensors' view) against X_d, after the approach",
-            "deflection_peak_m": float(np.abs(defl).max()) if len(defl) else math.nan,
-            "deflection_rms_m": float(np.sqrt(np.mean(defl**2))) if len(defl) else math.nan,
+            "deflection_peak_m": m.deflection_peak if m.ticks else math.nan,
+            "deflection_rms_m": m.deflection_rms,
             "timing": self.stats.summary(),
             "faults": self.faults,
             "final_state": self.latch.state.name,
@@ -374,9 +391,8 @@ class Daemon:
             "telemetry": {"sink": self.opts.telemetry, **(self.telemetry_stats or {})},
             "run_dir": str(self.run_dir),
         }
-        if self.rig is not None and len(self.true_rows) == len(rows) and len(track):
-            true = np.array(self.true_rows)[rows[:, 0] >= o.approach_s]
-            summary["rmse_true_m_m_rad"] = np.sqrt(((true - track[:, 1:4]) ** 2).mean(axis=0)).tolist()
+        if m.rmse_true is not None:
+            summary["rmse_true_m_m_rad"] = m.rmse_true
         if self.rig is not None:
             summary["emulator_true_midpoint_m"] = [float(v) for v in self.rig.plant.midpoint()]
             # what the emulated drivers put on the motors after the daemon closed the HAL

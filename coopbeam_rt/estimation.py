@@ -51,7 +51,6 @@ class RateFilter:
         self.b0 = k * k * norm
         self.a1 = 2.0 * (k * k - 1.0) * norm
         self.a2 = (1.0 - math.sqrt(2.0) * k + k * k) * norm
-        self.prev = np.zeros(shape)
         self.rate = np.zeros(shape)
         n = int(np.prod(shape)) if shape != () else 1
         self._out_l = [0.0] * n  # the filter runs on plain floats (6 values: faster than numpy)
@@ -61,12 +60,17 @@ class RateFilter:
 
     def update(self, y: np.ndarray) -> np.ndarray:
         """Feed the next sample; returns ``self.rate`` (updated in place)."""
+        self.update_list(np.asarray(y, dtype=float).ravel().tolist())
+        return self.rate
+
+    def update_list(self, yl: list[float]) -> list[float]:
+        """Feed the next sample as a flat list of floats (the loop's path: no numpy per
+        element); returns the rates as a list (the filter's own buffer: copy to keep), and
+        updates ``self.rate``."""
         if not self.primed:
-            self.prev[...] = y
-            self._prev_l = np.asarray(y, dtype=float).ravel().tolist()
+            self._prev_l = list(yl)
             self.primed = True
-            return self.rate
-        yl = np.asarray(y, dtype=float).ravel().tolist()
+            return self._out_l
         inv_dt = 1.0 / self.dt
         prev = self._prev_l
         out = self._out_l
@@ -85,13 +89,12 @@ class RateFilter:
                 y2[k] = y1[k]
                 y1[k] = o
                 out[k] = o
-        self._prev_l = yl
-        self.prev[...] = y
+        self._prev_l = yl[:]
         if self.rate.ndim == 0:
             self.rate[...] = out[0]
         else:
             self.rate.flat[:] = out
-        return self.rate
+        return out
 
     def reset(self) -> None:
         self.primed = False
@@ -114,18 +117,23 @@ class Estimator:
         self.fusion = MidpointFusion(params, fusion)
         self.midpoint = np.zeros(3)
         self.midpoint_rate = np.zeros(3)
-        self.grasps = np.zeros((2, 3))
         self.vdot = 0.0
 
     def update(self, q: np.ndarray, deflection: float) -> None:
-        rates = self.qd.update(q)
+        ql = np.asarray(q, dtype=float).tolist()
+        r = self.qd.update_list(ql[0] + ql[1])
         fu = self.fusion
-        fu.update(q, rates)
-        for i in range(2):
-            self.grasps[i] = fu.arms[i].pose
-        self.midpoint[:] = fu.x
-        self.midpoint_rate[:] = fu.xd
-        self.vdot = float(self.vib.update(np.asarray(deflection)))
+        fu.arms[0].update(*ql[0])
+        fu.arms[1].update(*ql[1])
+        fu.update(ql, [r[0:3], r[3:6]], kinematics_done=True)
+        self.midpoint[...] = fu.x
+        self.midpoint_rate[...] = fu.xd
+        self.vdot = self.vib.update_list([float(deflection)])[0]
+
+    @property
+    def grasps(self) -> np.ndarray:
+        """Each arm's own FK grasp pose (2, 3), for display."""
+        return np.array([self.fusion.arms[0].pose, self.fusion.arms[1].pose])
 
     @property
     def joint_rates(self) -> np.ndarray:

@@ -15,6 +15,9 @@ import numpy as np
 
 
 class Monitors:
+    """The checks on plain floats: they run every tick, and on six values a Python loop is
+    cheaper than numpy's per-call overhead. The detailed message is only built on a fault."""
+
     def __init__(self, dt: float, max_joint_speed: float = 6.0, stuck_ticks: int = 100,
                  stuck_duty: float = 0.2, weight_norm_limit: float | None = None,
                  noise_margin: float = 0.01) -> None:
@@ -25,51 +28,64 @@ class Monitors:
         self.stuck_ticks = stuck_ticks
         self.stuck_duty = stuck_duty
         self.weight_norm_limit = weight_norm_limit
-        self._prev_q: np.ndarray | None = None
-        self._still = np.zeros((2, 3), dtype=int)
-        self._unchanged = np.zeros((2, 3), dtype=bool)
+        self._prev_q: list[float] | None = None  # last tick's six angles, arm-major
+        self._still = [0] * 6  # ticks each joint has read the same while driven hard
+        self._unchanged = [False] * 6
 
     def reset(self) -> None:
         self._prev_q = None
-        self._still[:] = 0
+        self._still = [0] * 6
+        self._unchanged = [False] * 6
 
     def sensors(self, frame) -> str | None:
+        # count_nonzero: a fraction of .any()'s reduction overhead on these tiny arrays
+        if frame.strain_saturated or np.count_nonzero(frame.hall_fault) or np.count_nonzero(frame.limits):
+            return self._sensor_flag_reason(frame)
+        ql = frame.q.tolist()
+        q = ql[0] + ql[1]
+        if not math.isfinite(sum(q) + frame.deflection) and not (
+                all(map(math.isfinite, q)) and math.isfinite(frame.deflection)):
+            return "non-finite sensor value"
+        prev = self._prev_q
+        if prev is not None:
+            max_step = self.max_step
+            for k in range(6):
+                if abs(q[k] - prev[k]) > max_step:
+                    return (f"Hall sensor arm {k // 3 + 1} joint {k % 3 + 1} jumped {abs(q[k] - prev[k]):.3f} rad "
+                            f"in one tick (more than {max_step:.3f} possible)")
+            self._unchanged = [q[k] == prev[k] for k in range(6)]
+        self._prev_q = q
+        return None
+
+    @staticmethod
+    def _sensor_flag_reason(frame) -> str:
         if frame.hall_fault.any():
             i, j = np.argwhere(frame.hall_fault)[0]
             return f"Hall sensor arm {i + 1} joint {j + 1} in its diagnostic zone (open wire or supply)"
         if frame.limits.any():
             i, j, e = np.argwhere(frame.limits)[0]
             return f"limit {'min' if e == 0 else 'max'} of arm {i + 1} joint {j + 1} tripped"
-        if frame.strain_saturated:
-            return "strain amplifier saturated (deflection over range)"
-        if not np.all(np.isfinite(frame.q)) or not math.isfinite(frame.deflection):
-            return "non-finite sensor value"
-        if self._prev_q is not None:
-            step = np.abs(frame.q - self._prev_q)
-            if step.max() > self.max_step:
-                i, j = np.unravel_index(int(step.argmax()), step.shape)
-                return (f"Hall sensor arm {i + 1} joint {j + 1} jumped {step[i, j]:.3f} rad in one tick "
-                        f"(more than {self.max_step:.3f} possible)")
-            self._unchanged = step == 0.0
-            self._prev_q[...] = frame.q
-        else:
-            self._prev_q = frame.q.copy()
-            self._unchanged = np.zeros((2, 3), dtype=bool)
-        return None
+        return "strain amplifier saturated (deflection over range)"
 
     def stuck(self, duty: np.ndarray) -> str | None:
         """A joint driven hard whose reading has not changed by even one ADC code for
         ``stuck_ticks``: a healthy sensor's noise alone moves it every few ticks."""
-        hard = np.abs(duty) >= self.stuck_duty
-        self._still = np.where(hard & self._unchanged, self._still + 1, 0)
-        if (self._still >= self.stuck_ticks).any():
-            i, j = np.argwhere(self._still >= self.stuck_ticks)[0]
-            return f"Hall sensor arm {i + 1} joint {j + 1} stuck: no change in {self.stuck_ticks} ticks while driven"
+        dl = duty.tolist()
+        d = dl[0] + dl[1]
+        still, unchanged, hard = self._still, self._unchanged, self.stuck_duty
+        for k in range(6):
+            still[k] = still[k] + 1 if (unchanged[k] and abs(d[k]) >= hard) else 0
+            if still[k] >= self.stuck_ticks:
+                return (f"Hall sensor arm {k // 3 + 1} joint {k % 3 + 1} stuck: no change in "
+                        f"{self.stuck_ticks} ticks while driven")
         return None
 
     def control(self, tau: np.ndarray, duty: np.ndarray, weight_norms) -> str | None:
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(duty))):
-            return "non-finite value in the control path"
+        tl, dl = tau.tolist(), duty.tolist()
+        # a sum is finite when every term is (bar an overflow, which is checked term by term)
+        if not math.isfinite(sum(tl[0]) + sum(tl[1]) + sum(dl[0]) + sum(dl[1])):
+            if not all(math.isfinite(v) for row in tl + dl for v in row):
+                return "non-finite value in the control path"
         if self.weight_norm_limit is not None:
             for i, n in enumerate(weight_norms):
                 if not n <= self.weight_norm_limit:

@@ -79,7 +79,7 @@ def run_rig(cfg, *, printed_sign: bool = False, feedback: str = "ls", vfc: bool 
     ctl = CooperativeController(nominal, built.fatacs, built.vfc if vfc else None, grasp_feedback=feedback)
     if printed_sign:  # eq. (51) as printed: W' = +Q^-1 Z s (right only for e = X_d - X)
         for f in ctl.fatacs:
-            f.gamma = -f.gamma
+            f.gamma *= -1.0  # in place: the bank reads each Fatac's gamma through a view
     drive = factory.drive_model(cfg)
     est = Estimator(nominal, dt, **(estimator or {}))
     circle = factory.trajectory(cfg)

@@ -25,6 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _saturate(v: float, lim: float) -> float:
+    """Clip to [-lim, lim] keeping NaN a NaN, as np.clip does (min/max would turn a NaN into a
+    full-scale duty; the safety monitor must see it instead)."""
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
 @dataclass(frozen=True)
 class DriveModel:
     resistance: float  # ohm
@@ -41,6 +47,17 @@ class DriveModel:
         v = torque * (self.resistance / (n * self.torque_constant)) + speed * (self.back_emf_constant * n)
         out = np.divide(v, self.supply_voltage, out=out)
         return np.clip(out, -self.duty_limit, self.duty_limit, out=out)
+
+    def duty_rows(self, torque: list, speed: list, out: np.ndarray) -> np.ndarray:
+        """:meth:`duty` for the loop: rows of floats (per arm 3 torques, 3 reference speeds)
+        into ``out`` (one numpy assignment instead of five array operations on six values).
+        The same law; tests/test_actuation.py holds the two equal."""
+        n = self.gear_ratio
+        a = self.resistance / (n * self.torque_constant * self.supply_voltage)
+        b = self.back_emf_constant * n / self.supply_voltage
+        lim = self.duty_limit
+        out[...] = [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
+        return out
 
     @property
     def back_emf_damping(self) -> float:

@@ -31,8 +31,9 @@ Our changes for the rig (docs/rig-control.md has the reasons and the measurement
   measured, filtered rates instead cancels that damping with a delayed, noisy copy of it and
   the loop chatters (measured: 21 % saturation).
 
-All of ``step`` runs on plain floats except the two FATAC steps (the numpy work there is
-vectorised over the 70 regressor entries); nothing allocates arrays per tick.
+All of ``step`` runs on plain floats except the FATACs' 7beta-wide products, which
+:class:`~coopbeam_rt.control.fatac_bank.FatacBank` does for both arms in one set of numpy calls;
+nothing allocates arrays per tick.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ import math
 import numpy as np
 
 from coopbeam_rt.control.fatac import Fatac
+from coopbeam_rt.control.fatac_bank import FatacBank
 from coopbeam_rt.control.vfc import VFC
 from coopbeam_rt.model.params import SystemParams
 
@@ -159,41 +161,53 @@ class MidpointFusion:
         s, c = math.sin(th), math.cos(th)
         hc, hs = h * c, h * s
         # residuals of the FK grasp poses against the rigid beam at the chord estimate
-        res = ((p1[0] - (x0 - hc), p1[1] - (y0 - hs), _wrap_near(p1[2], th + self.offsets[0]) - th - self.offsets[0]),
-               (p2[0] - (x0 + hc), p2[1] - (y0 + hs), _wrap_near(p2[2], th + self.offsets[1]) - th - self.offsets[1]))
-        hm = [0.0] * 6  # symmetric normal matrix: 00 01 02 11 12 22
+        o1, o2 = self.offsets
+        res = ((p1[0] - (x0 - hc), p1[1] - (y0 - hs), _wrap_near(p1[2], th + o1) - th - o1),
+               (p2[0] - (x0 + hc), p2[1] - (y0 + hs), _wrap_near(p2[2], th + o2) - th - o2))
+        # normal equations sum_i A_i^T A_i d = sum_i A_i^T J_i^-1 r_i (and the same with q_i' for
+        # X'), A_i = J_i^-1 R_i with R_i = [[1, 0, sign h s], [0, 1, -sign h c], [0, 0, 1]]:
+        # A's first two columns are J^-1's, the third is J^-1 (sign h s, -sign h c, 1). Unrolled
+        # on floats (symmetric H: 00 01 02 11 12 22).
+        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
         b0 = b1 = b2 = 0.0
         e0 = e1 = e2 = 0.0
-        for arm, sign, r, row in ((a1, 1.0, res[0], 0), (a2, -1.0, res[1], 1)):
-            ji = arm.jinv
-            # A = J^-1 R with R = [[1, 0, sign h s], [0, 1, -sign h c], [0, 0, 1]]
-            col2 = (sign * hs, -sign * hc, 1.0)
-            a = [ji[0], ji[1], ji[0] * col2[0] + ji[1] * col2[1] + ji[2],
-                 ji[3], ji[4], ji[3] * col2[0] + ji[4] * col2[1] + ji[5],
-                 ji[6], ji[7], ji[6] * col2[0] + ji[7] * col2[1] + ji[8]]
-            rq = _mat_vec(ji, r[0], r[1], r[2])  # joint-space residual
-            w0, w1, w2 = qd[row]
-            for k in range(3):
-                ak0, ak1, ak2 = a[3 * k], a[3 * k + 1], a[3 * k + 2]
-                hm[0] += ak0 * ak0; hm[1] += ak0 * ak1; hm[2] += ak0 * ak2
-                hm[3] += ak1 * ak1; hm[4] += ak1 * ak2; hm[5] += ak2 * ak2
-                rk = rq[k]
-                b0 += ak0 * rk; b1 += ak1 * rk; b2 += ak2 * rk
-                wk = (w0, w1, w2)[k]
-                e0 += ak0 * wk; e1 += ak1 * wk; e2 += ak2 * wk
-        hi = _inv3([hm[0], hm[1], hm[2], hm[1], hm[3], hm[4], hm[2], hm[4], hm[5]])
+        for arm, sign, r, w in ((a1, 1.0, res[0], qd[0]), (a2, -1.0, res[1], qd[1])):
+            j0, j1, j2, j3, j4, j5, j6, j7, j8 = arm.jinv
+            c0, c1 = sign * hs, -sign * hc
+            a02, a12, a22 = j0 * c0 + j1 * c1 + j2, j3 * c0 + j4 * c1 + j5, j6 * c0 + j7 * c1 + j8
+            r0, r1, r2 = r
+            q0, q1, q2 = j0 * r0 + j1 * r1 + j2 * r2, j3 * r0 + j4 * r1 + j5 * r2, j6 * r0 + j7 * r1 + j8 * r2
+            w0, w1, w2 = w
+            h00 += j0 * j0 + j3 * j3 + j6 * j6
+            h01 += j0 * j1 + j3 * j4 + j6 * j7
+            h02 += j0 * a02 + j3 * a12 + j6 * a22
+            h11 += j1 * j1 + j4 * j4 + j7 * j7
+            h12 += j1 * a02 + j4 * a12 + j7 * a22
+            h22 += a02 * a02 + a12 * a12 + a22 * a22
+            b0 += j0 * q0 + j3 * q1 + j6 * q2
+            b1 += j1 * q0 + j4 * q1 + j7 * q2
+            b2 += a02 * q0 + a12 * q1 + a22 * q2
+            e0 += j0 * w0 + j3 * w1 + j6 * w2
+            e1 += j1 * w0 + j4 * w1 + j7 * w2
+            e2 += a02 * w0 + a12 * w1 + a22 * w2
+        hi = _inv3([h00, h01, h02, h01, h11, h12, h02, h12, h22])
         d = _mat_vec(hi, b0, b1, b2)
         self.x[0], self.x[1], self.x[2] = x0 + d[0], y0 + d[1], th + d[2]
         self.xd[0], self.xd[1], self.xd[2] = _mat_vec(hi, e0, e1, e2)
 
 
 class CooperativeController:
+    """Both arms' FATACs (stepped together by a :class:`FatacBank`) plus the VFC, to joint
+    torques. The per-tick state is kept as plain floats; ``grasp``, ``grasp_des`` and the
+    like are numpy views of it built on request (telemetry and tests)."""
+
     def __init__(self, params: SystemParams, fatacs: tuple[Fatac, Fatac], vfc: VFC | None, *,
                  grasp_feedback: str = "ls", internal_free: bool = False) -> None:
         if grasp_feedback not in _GRASP_FEEDBACK:
             raise ValueError(f"grasp_feedback must be one of {_GRASP_FEEDBACK}, got {grasp_feedback!r}")
         self.params = params
-        self.fatacs = fatacs
+        self.fatacs = tuple(fatacs)
+        self.bank = FatacBank(self.fatacs)
         self.vfc = vfc
         self.grasp_feedback = grasp_feedback
         self.internal_free = bool(internal_free)
@@ -207,23 +221,37 @@ class CooperativeController:
         self._h = 0.5 * float(self.L)
         self._off = tuple(float(v) for v in self.offsets)
         self.tau = np.zeros((2, 3))
-        self.u = np.zeros((2, 3))
         self.f_vfc = np.zeros(6)
-        self.grasp = np.zeros((2, 3))  # the grasp poses the FATACs saw
-        self.grasp_rate = np.zeros((2, 3))
-        self.grasp_des = np.zeros((2, 3))
-        self.grasp_des_rate = np.zeros((2, 3))
-        self.grasp_des_acc = np.zeros((2, 3))
         self.midpoint = np.zeros(3)  # the fused midpoint pose (not set in "per_arm" mode)
         self.midpoint_rate = np.zeros(3)
         self.qd_des = np.zeros((2, 3))  # joint rates of the desired motion: the drive's speed
+        self.tau_rows: list = [[0.0] * 3, [0.0] * 3]  # ``tau`` and ``qd_des`` as floats, per arm
+        self.qd_des_rows: list = [[0.0] * 3, [0.0] * 3]
+        # per grasp, 3 floats each: the poses and rates the FATACs saw, and their targets
+        self._g = [[0.0] * 3 for _ in range(2)]
+        self._gr = [[0.0] * 3 for _ in range(2)]
+        self._gd = [[0.0] * 3 for _ in range(2)]
+        self._gdr = [[0.0] * 3 for _ in range(2)]
+        self._gda = [[0.0] * 3 for _ in range(2)]
         self._w = [0.0] * 6
+
+    # numpy copies of the float state, for telemetry, analysis and tests
+    grasp = property(lambda self: np.array(self._g), doc="the grasp poses the FATACs saw (2, 3)")
+    grasp_rate = property(lambda self: np.array(self._gr), doc="their rates (2, 3)")
+    grasp_des = property(lambda self: np.array(self._gd), doc="the grasp targets (2, 3)")
+    grasp_des_rate = property(lambda self: np.array(self._gdr))
+    grasp_des_acc = property(lambda self: np.array(self._gda))
+    u = property(lambda self: self.bank.u, doc="the FATACs' grasp wrenches (2, 3), N, N, N m")
+
+    @property
+    def weight_norms(self) -> list[float]:
+        """Each FATAC's weight norm after the last step (the safety monitor bounds them)."""
+        return self.bank.weight_norms
 
     def grasp_targets(self, x_des: np.ndarray, xd_des: np.ndarray, xdd_des: np.ndarray):
         """[(g_i,d, g_i,d', g_i,d'')] for both grasps (allocates; for analysis and tests)."""
         self._targets(x_des, xd_des, xdd_des)
-        return [(self.grasp_des[i].copy(), self.grasp_des_rate[i].copy(), self.grasp_des_acc[i].copy())
-                for i in range(2)]
+        return [(np.array(self._gd[i]), np.array(self._gdr[i]), np.array(self._gda[i])) for i in range(2)]
 
     def _targets(self, x_des, xd_des, xdd_des) -> tuple[list[float], list[float]]:
         x, y, th = float(x_des[0]), float(x_des[1]), float(x_des[2])
@@ -234,7 +262,7 @@ class CooperativeController:
         r = _grasp_map(th, h)
         cen = h * w * w  # R_i' X_d' = +-(h w^2 cos, h w^2 sin, 0)
         for i, sign in ((0, -1.0), (1, 1.0)):
-            g, gd, gdd = self.grasp_des[i], self.grasp_des_rate[i], self.grasp_des_acc[i]
+            g, gd, gdd = self._gd[i], self._gdr[i], self._gda[i]
             g[0], g[1], g[2] = x + sign * h * c, y + sign * h * s, th + self._off[i]
             gd[0], gd[1], gd[2] = _mat_vec(r[i], vx, vy, w)
             a0, a1, a2 = _mat_vec(r[i], ax, ay, al)
@@ -247,21 +275,24 @@ class CooperativeController:
         """Joint torques (2, 3), N m. q, qd: joint angles and rates (2, 3); theta: the beam's
         measured angle; vdot: the vibration velocity at the gauge (m/s). ``prefused``: this
         controller's ``fusion`` was already updated with these q, qd this tick (the daemon shares
-        the estimator's, so the kinematics and the least-squares fit run once per tick)."""
+        the estimator's, so the kinematics and the least-squares fit run once per tick; q and qd
+        are then not read)."""
         r_des = self._targets(x_des, xd_des, xdd_des)
         arms = self._arms
-        ql = np.asarray(q, dtype=float).tolist()
-        qdl = np.asarray(qd, dtype=float).tolist()
+        per_arm = self.grasp_feedback == "per_arm"
+        if not prefused or per_arm:
+            ql = np.asarray(q, dtype=float).tolist()
+            qdl = np.asarray(qd, dtype=float).tolist()
         if not prefused:
             arms[0].update(*ql[0])
             arms[1].update(*ql[1])
         th_des = float(x_des[2])
-        if self.grasp_feedback == "per_arm":
+        if per_arm:
             for i in range(2):
                 a = arms[i]
-                g, gd = self.grasp[i], self.grasp_rate[i]
+                g, gd = self._g[i], self._gr[i]
                 g[0], g[1] = a.pose[0], a.pose[1]
-                g[2] = _wrap_near(a.pose[2], float(self.grasp_des[i, 2]))
+                g[2] = _wrap_near(a.pose[2], self._gd[i][2])
                 gd[0], gd[1], gd[2] = _mat_vec(a.jac, *qdl[i])
         else:
             fu = self.fusion
@@ -269,41 +300,41 @@ class CooperativeController:
                 fu.update(ql, qdl, kinematics_done=True)
             x, y = fu.x[0], fu.x[1]
             th = _wrap_near(fu.x[2], th_des)
-            m, md = self.midpoint, self.midpoint_rate
-            m[0], m[1], m[2] = x, y, th
-            md[0], md[1], md[2] = fu.xd
+            xd0, xd1, xd2 = fu.xd
+            self.midpoint[...] = (x, y, th)
+            self.midpoint_rate[...] = (xd0, xd1, xd2)
             h = self._h
             s, c = math.sin(th), math.cos(th)
             r = _grasp_map(th, h)
             for i, sign in ((0, -1.0), (1, 1.0)):
-                g, gd = self.grasp[i], self.grasp_rate[i]
+                g, gd = self._g[i], self._gr[i]
                 g[0], g[1], g[2] = x + sign * h * c, y + sign * h * s, th + self._off[i]
-                gd[0], gd[1], gd[2] = _mat_vec(r[i], fu.xd[0], fu.xd[1], fu.xd[2])
-        if self.vfc is not None:
-            self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc)
+                gd[0], gd[1], gd[2] = _mat_vec(r[i], xd0, xd1, xd2)
+        self.bank.step(t, self._g, self._gr, self._gd, self._gdr, self._gda, dt, adapt=adapt)
+        u = self.bank.u_rows
         w = self._w
-        for i in range(2):
-            u = self.fatacs[i].step(t, self.grasp[i], self.grasp_rate[i], self.grasp_des[i],
-                                    self.grasp_des_rate[i], self.grasp_des_acc[i], dt, adapt=adapt)
-            self.u[i] = u
-            w[3 * i: 3 * i + 3] = u.tolist()
+        w[0:3], w[3:6] = u[0], u[1]
         if self.vfc is not None:
-            f = self.f_vfc.tolist()
+            f = self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc).tolist()
             for k in range(6):
                 w[k] += f[k]
         vx, vy, vw = float(xd_des[0]), float(xd_des[1]), float(xd_des[2])
+        qd_des = []
         for i in range(2):
             gv = _mat_vec(r_des[i], vx, vy, vw)
-            self.qd_des[i] = _mat_vec(arms[i].jinv, gv[0], gv[1], gv[2])
+            qd_des.append(_mat_vec(arms[i].jinv, gv[0], gv[1], gv[2]))
+        self.qd_des[...] = qd_des
+        self.qd_des_rows = qd_des
         if self.internal_free:
             self._project_internal_free(th_des)
+        tau = []
         for i in range(2):
             j = arms[i].jac
             w0, w1, w2 = w[3 * i], w[3 * i + 1], w[3 * i + 2]
-            tau = self.tau[i]
-            tau[0] = j[0] * w0 + j[3] * w1 + j[6] * w2
-            tau[1] = j[1] * w0 + j[4] * w1 + j[7] * w2
-            tau[2] = j[2] * w0 + j[5] * w1 + j[8] * w2
+            tau.append((j[0] * w0 + j[3] * w1 + j[6] * w2, j[1] * w0 + j[4] * w1 + j[7] * w2,
+                        j[2] * w0 + j[5] * w1 + j[8] * w2))
+        self.tau[...] = tau
+        self.tau_rows = tau
         return self.tau
 
     def _project_internal_free(self, theta: float) -> None:
