@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-__all__ = ["VFC"]
+__all__ = ["VFC", "ClampedVFC"]
 
 
 class VFC:
@@ -109,3 +109,101 @@ class VFC:
         right of eq. (9). Scalar math, no allocation."""
         s, c = math.sin(theta), math.cos(theta)
         return (-s * (f[0] + f[3]) + c * (f[1] + f[4])) / beam_mass
+
+
+class ClampedVFC:
+    """Vibration control for a beam *clamped* at both grasps (docs/vfc-clamped.md).
+
+    Drop-in for :class:`VFC` (same ``forces(theta, beam_mass, vdot, out)``; ``beam_mass`` is not
+    used), but a different law, re-derived for the rig's boundary conditions:
+
+        F_n = -(k_w w~ + k_v v'),   w~ = HP(w) = integral of v' with a leak at ``highpass_hz``
+
+    ``F_n`` (N) is the total force normal to the beam, split half to each grasp along
+    ``n = (-sin th, cos th)``, no moments (the same split as eq. (52)'s ``F_ff^+``); ``v'`` is
+    the estimator's vibration velocity at the gauge (m/s), ``w~`` the deflection about its slow
+    mean, rebuilt here from ``v'`` (so the static sag and the slow trajectory-induced bending
+    give no force).
+
+    Why. With the grasps clamped, grasp forces reach the vibration only through the frame:
+    mode 1 obeys ``a1'' + 2 zeta w1 a1' + w1^2 a1 = -gamma_1 a_N`` (a_N the beam frame's normal
+    acceleration). Boundary damping needs ``a_N = c w'``, i.e. a grasp *velocity* proportional
+    to the *deflection*. The arms do not move where they are pushed at 33 Hz: the normal
+    mobility ``H = v_N / F_n`` of the held chain (motor torque -> rotor -> gear contact -> link,
+    non-collocated) was measured on the emulator at arg H = -150..-160 deg (28-38 Hz), so
+    closing ``F_n = C(s) w`` on the modal equation adds the damping coefficient
+
+        d = gamma_1 phi_1(x_g) Re{H(i w1) C(i w1)}      (gamma_1 phi_1(0) = 1.32)
+
+    which is largest for arg C ~ 180 deg - arg H - (filter lag): a force *against the
+    deflection* (``k_w > 0``), not against its rate. The paper's ``-Phi F_ff^+ v'`` has
+    arg C = -90 deg, in quadrature with that: it shifts the frequency and hardly damps (measured
+    decay rate 2.06 -> 2.07 1/s at Section 7's gains). ``k_v`` trims the phase (default 0: the
+    measured optimum is broad, 150-240 deg, and 180 deg had the best tail).
+
+    Scalar math, one leaky integrator; ``forces`` must be called exactly once per control
+    tick (it advances the integrator by ``dt``). ``force_limit`` (N, total) clips F_n.
+    """
+
+    __slots__ = ("k_w", "k_v", "dt", "highpass_hz", "force_limit", "_leak", "w_hp", "force", "_out")
+
+    def __init__(self, k_w: float, dt: float, *, k_v: float = 0.0, highpass_hz: float = 3.0,
+                 force_limit: float = math.inf) -> None:
+        k_w, k_v, dt, fh = float(k_w), float(k_v), float(dt), float(highpass_hz)
+        flim = float(force_limit)
+        if not (math.isfinite(k_w) and math.isfinite(k_v)):
+            raise ValueError(f"gains must be finite, got k_w={k_w}, k_v={k_v}")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a positive finite number, got {dt}")
+        if not (math.isfinite(fh) and 0.0 < fh < 0.5 / dt):
+            raise ValueError(f"highpass_hz must lie in (0, Nyquist = {0.5 / dt} Hz), got {fh}")
+        if not flim > 0.0:
+            raise ValueError(f"force_limit must be > 0, got {flim}")
+        self.k_w = k_w  #: N/m on the high-passed deflection
+        self.k_v = k_v  #: N s/m on the vibration velocity
+        self.dt = dt
+        self.highpass_hz = fh
+        self.force_limit = flim
+        self._leak = math.exp(-2.0 * math.pi * fh * dt)
+        self.w_hp = 0.0  #: the high-passed deflection w~ (m), after the last call
+        self.force = 0.0  #: the last total normal force F_n (N)
+        self._out = np.zeros(6)
+
+    def __repr__(self) -> str:
+        return (f"ClampedVFC(k_w={self.k_w}, k_v={self.k_v}, dt={self.dt}, "
+                f"highpass_hz={self.highpass_hz}, force_limit={self.force_limit})")
+
+    def reset(self) -> None:
+        """Forget the integrator (call when the estimator is reset)."""
+        self.w_hp = 0.0
+        self.force = 0.0
+
+    def normal_force(self, vdot: float) -> float:
+        """Advance w~ by one tick with ``vdot`` and return F_n (N), clipped to the limit."""
+        w = self._leak * self.w_hp + self.dt * vdot
+        self.w_hp = w
+        f = -(self.k_w * w + self.k_v * vdot)
+        lim = self.force_limit
+        if f > lim:
+            f = lim
+        elif f < -lim:
+            f = -lim
+        self.force = f
+        return f
+
+    def forces(self, theta: float, beam_mass: float, vdot: float,
+               out: np.ndarray | None = None) -> np.ndarray:
+        """Grasp wrenches [F1x F1y M1 F2x F2y M2] (N, N m): F_n / 2 along the beam normal at
+        each grasp. Same signature as :meth:`VFC.forces` (``beam_mass`` unused). Advances the
+        integrator: once per tick."""
+        f = self._out if out is None else out
+        half = 0.5 * self.normal_force(vdot)
+        fx = -math.sin(theta) * half
+        fy = math.cos(theta) * half
+        f[0] = fx
+        f[1] = fy
+        f[2] = 0.0
+        f[3] = fx
+        f[4] = fy
+        f[5] = 0.0
+        return f
