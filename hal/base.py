@@ -18,7 +18,6 @@ safe levels. ``close`` writes them before it clears the tasks.
 from __future__ import annotations
 
 import enum
-import math
 import time
 from abc import ABC, abstractmethod
 
@@ -26,9 +25,9 @@ import numpy as np
 
 from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import DeviceWiring, WiringConfig
-from hal.drivers import DriverEncoder
+from hal.drivers import DriverEncoder, RigEncoder
 from hal.frame import Command, SensorFrame
-from hal.sensors import HallDecoder, LimitState, StrainDecoder
+from hal.sensors import FrameDecoder
 
 
 class State(enum.Enum):
@@ -82,40 +81,31 @@ class RigIO(ABC):
         self.state = State.UNCONFIGURED
         self.fault: HalError | None = None
         self._io: list[DeviceIO] = []
-        # channel plan: where each quantity sits in each device's AI / DI vector
-        self._ai_roles = [dict((role, k) for k, (role, _) in enumerate(d.analog_inputs())) for d in self.devices]
-        self._di_roles = [dict((role, k) for k, (role, _) in enumerate(d.digital_inputs())) for d in self.devices]
-        self._ai = [np.zeros(len(r)) for r in self._ai_roles]
-        self._di = [np.zeros(len(r), dtype=bool) for r in self._di_roles]
-        self._hall_list = [[r[f"hall_sensors[{j}]"] for j in range(3)] for r in self._ai_roles]
-        self._supply_idx = [r.get("supply_monitor") for r in self._ai_roles]
-        self._strain = next(((i, r["strain_gauge"]) for i, r in enumerate(self._ai_roles) if "strain_gauge" in r), None)
-        self.hall = HallDecoder(cal.hall)
-        self.strain = StrainDecoder(cal)
-        lc = cal.limits
-        self._limit_states = [[[LimitState(lc.active_level, lc.ai_threshold_v, lc.ai_hysteresis_v, lc.debounce_s)
-                                for _ in range(2)] for _ in range(3)] for _ in range(2)]
-        self._limit_src = []  # per device: list of (joint, end, "ai"|"di", index)
-        for i, d in enumerate(self.devices):
-            src = []
-            for j in range(3):
-                for e, end in enumerate(("min", "max")):
-                    role = f"limits[{j}].{end}"
-                    if role in self._ai_roles[i]:
-                        src.append((j, e, "ai", self._ai_roles[i][role]))
-                    else:
-                        src.append((j, e, "di", self._di_roles[i][role]))
-            self._limit_src.append(src)
-        self._estop_active_high = cal.estop.active_level == "high"
-        self._estop_idx = [r["estop"] for r in self._di_roles]
-        self.encoders = [DriverEncoder(d, cal.drivers.mdds10_stop_band_v) for d in self.devices]
-        self._ao = [np.zeros(len(e.ao)) for e in self.encoders]
-        self._pwm = [np.zeros(len(e.pwm)) for e in self.encoders]
-        self._do = [np.zeros(len(e.do), dtype=bool) for e in self.encoders]
+        # channel plan: where each quantity sits in each device's AI / DI vector. Both devices
+        # read into one buffer per kind (per-device views of it are what the tasks fill), so
+        # the decode is one pass over one list
+        ai_roles = [dict((role, k) for k, (role, _) in enumerate(d.analog_inputs())) for d in self.devices]
+        di_roles = [dict((role, k) for k, (role, _) in enumerate(d.digital_inputs())) for d in self.devices]
+        self._ai_all = np.zeros(sum(len(r) for r in ai_roles))
+        self._di_all = np.zeros(sum(len(r) for r in di_roles), dtype=bool)
+        self._ai = _split(self._ai_all, [len(r) for r in ai_roles])
+        self._di = _split(self._di_all, [len(r) for r in di_roles])
         self.frame = SensorFrame(raw_ai=self._ai, raw_di=self._di)
-        self._q_rows = [[0.0] * 3, [0.0] * 3]
-        self._fault_rows = [[False] * 3, [False] * 3]
-        self._lim_rows = [[[False, False] for _ in range(3)] for _ in range(2)]
+        self._decoder = FrameDecoder(cal, ai_roles, di_roles, self.frame)
+        self.hall, self.strain = self._decoder.hall, self._decoder.strain
+        #: (device index, AI channel index) of the strain gauge, or None
+        self._strain = self._decoder.strain_index
+        self.encoders = [DriverEncoder(d, cal.drivers.mdds10_stop_band_v) for d in self.devices]
+        # outputs likewise: one buffer per kind, per-device views of it
+        self._ao_all = np.zeros(sum(len(e.ao) for e in self.encoders))
+        self._pwm_all = np.zeros(sum(len(e.pwm) for e in self.encoders))
+        self._do_all = np.zeros(sum(len(e.do) for e in self.encoders), dtype=bool)
+        self._ao = _split(self._ao_all, [len(e.ao) for e in self.encoders])
+        self._pwm = _split(self._pwm_all, [len(e.pwm) for e in self.encoders])
+        self._do = _split(self._do_all, [len(e.do) for e in self.encoders])
+        self._encoder = RigEncoder(self.encoders, self._ao_all, self._pwm_all, self._do_all)
+        self._encoded: list[float] | None = None  # the duties the output arrays hold, if any
+        self._calls_closed = 0  # driver calls of devices closed since construction
         # execution-time instrumentation, as LinuxCNC's .time / .tmax per function
         self.read_time = self.read_tmax = self.write_time = self.write_tmax = 0.0
 
@@ -174,43 +164,17 @@ class RigIO(ABC):
     # --- the tick ---------------------------------------------------------------------------
     def read(self) -> SensorFrame:
         """One read of every sensor of both manipulators, calibrated (SI)."""
-        if self.state not in (State.INACTIVE, State.ACTIVE):
+        if self.state is not State.ACTIVE and self.state is not State.INACTIVE:
             raise HalError(f"read in state {self.state.value}")
         t0 = time.perf_counter()
-        for i, io in enumerate(self._io):
-            try:
-                io.read(self._ai[i], self._di[i])
-            except Exception as exc:  # noqa: BLE001
-                self._fail(exc, f"reading {self.devices[i].name}")
+        self._read_devices()
         f = self.frame
         f.t = now = time.monotonic()
-        # plain floats for the per-sensor arithmetic (numpy item access costs ~100 ns a time)
-        hall = self.hall
-        qs, faults, lims = self._q_rows, self._fault_rows, self._lim_rows
-        estop = False
-        for i in range(2):
-            ai = self._ai[i].tolist()
-            di = self._di[i].tolist()
-            s = self._supply_idx[i]
-            sup = ai[s] if s is not None else math.nan
-            f.supply_v[i] = sup
-            qi, fi = qs[i], faults[i]
-            for j, k in enumerate(self._hall_list[i]):
-                qi[j], fi[j] = hall.decode_one(i, j, ai[k], sup)
-            estop |= di[self._estop_idx[i]] == self._estop_active_high
-            li = lims[i]
-            for j, e, kind, k in self._limit_src[i]:
-                st = self._limit_states[i][j][e]
-                li[j][e] = st.update_volts(ai[k], now) if kind == "ai" else st.update_level(di[k], now)
-        f.q[:] = qs
-        f.hall_fault[:] = faults
-        f.limits[:] = lims
-        if self._strain is not None:
-            i, k = self._strain
-            f.deflection, f.strain_saturated = self.strain.decode(float(self._ai[i][k]))
-        f.estop = estop
+        self._decoder.decode(self._ai_all, self._di_all, now)
         dt = time.perf_counter() - t0
-        self.read_time, self.read_tmax = dt, max(self.read_tmax, dt)
+        self.read_time = dt
+        if dt > self.read_tmax:
+            self.read_tmax = dt
         return f
 
     def write(self, command: Command) -> None:
@@ -219,22 +183,45 @@ class RigIO(ABC):
             self.safe()
             return
         t0 = time.perf_counter()
-        for i, enc in enumerate(self.encoders):
-            enc.encode(command.duty[i], self._ao[i], self._pwm[i], self._do[i])
-        self._push()
+        duty = command.duty.ravel().tolist()
+        if duty != self._encoded:  # the arrays already hold an unchanged command's levels
+            self._encoder.encode(duty)
+            self._encoded = duty
+        self._write_devices()
         dt = time.perf_counter() - t0
-        self.write_time, self.write_tmax = dt, max(self.write_tmax, dt)
+        self.write_time = dt
+        if dt > self.write_tmax:
+            self.write_tmax = dt
 
     def safe(self) -> None:
         """Write the levels that give zero motor voltage. Raises HalError if a device fails
         (the other device still gets its safe levels); in ERROR it only tries, quietly."""
+        self._set_safe()
+        if self._io:
+            self._write_devices()
+
+    def _set_safe(self) -> None:
         for i, enc in enumerate(self.encoders):
             enc.safe(self._ao[i], self._pwm[i], self._do[i])
-        if self._io:
-            self._push()
+        self._encoded = None
 
-    def _push(self) -> None:
+    # --- moving the numbers: the backend may overlap the devices (ni does) -------------------
+    def _read_devices(self) -> None:
+        """Every device reads into its part of the AI / DI buffers. The first failure is a
+        latched fault (``_fail``). Backends may override this to serve the devices
+        concurrently; the contract is the same."""
+        for i, io in enumerate(self._io):
+            try:
+                io.read(self._ai[i], self._di[i])
+            except Exception as exc:  # noqa: BLE001
+                self._fail(exc, f"reading {self.devices[i].name}")
+
+    def _write_devices(self) -> None:
+        """Every device writes its output arrays; all are tried even if one fails, then the
+        first failure is a latched fault (unless in ERROR already: then it keeps trying the
+        safe levels quietly)."""
         first: BaseException | None = None
+        where = 0
         for i, io in enumerate(self._io):
             try:
                 io.write(self._ao[i], self._pwm[i], self._do[i])
@@ -242,8 +229,6 @@ class RigIO(ABC):
                 if first is None:
                     first, where = exc, i
         if first is not None and self.state is not State.ERROR:
-            # in ERROR the fault is latched already: keep trying the safe levels every tick
-            # without raising again
             self._fail(first, f"writing {self.devices[where].name}")
 
     def _fail(self, exc: BaseException, what: str) -> None:
@@ -251,8 +236,7 @@ class RigIO(ABC):
         self.fault = HalError(f"{what}: {exc}", code)
         self.state = State.ERROR
         # best effort: safe levels on whatever device still answers
-        for i, enc in enumerate(self.encoders):
-            enc.safe(self._ao[i], self._pwm[i], self._do[i])
+        self._set_safe()
         for i, io in enumerate(self._io):
             try:
                 io.write(self._ao[i], self._pwm[i], self._do[i])
@@ -261,6 +245,7 @@ class RigIO(ABC):
         raise self.fault from exc
 
     def _close_devices(self) -> None:
+        self._calls_closed += sum(io.calls for io in self._io)
         for io in self._io:
             try:
                 io.close()
@@ -270,5 +255,15 @@ class RigIO(ABC):
 
     @property
     def calls(self) -> int:
-        """Driver calls made so far over both devices."""
-        return sum(io.calls for io in self._io)
+        """Driver calls (RPCs for a remote backend) made so far by this object: a running
+        total over both devices and every configure."""
+        return self._calls_closed + sum(io.calls for io in self._io)
+
+
+def _split(buf: np.ndarray, sizes: list[int]) -> list[np.ndarray]:
+    """Consecutive views of ``buf`` of the given sizes (one per device)."""
+    out, k = [], 0
+    for n in sizes:
+        out.append(buf[k:k + n])
+        k += n
+    return out

@@ -19,9 +19,18 @@ def duty_limits(frequency_hz: float) -> tuple[float, float]:
     return d, 1.0 - d
 
 
-def pwm_plan(duty: float, frequency_hz: float) -> float | None:
-    """The duty to write, or None for "stop the counter (idle low)"."""
-    lo, hi = duty_limits(frequency_hz)
-    if not duty >= lo:  # also NaN
-        return None
-    return hi if duty > hi else duty
+class PwmPlan:
+    """What to write to one counter at its frequency: a duty it can generate, or stop it (its
+    duty limits computed once: this runs every tick)."""
+
+    __slots__ = ("lo", "hi")
+
+    def __init__(self, frequency_hz: float) -> None:
+        self.lo, self.hi = duty_limits(frequency_hz)
+
+    def __call__(self, duty: float) -> float | None:
+        """The duty to write, or None for "stop the counter (idle low)"."""
+        if not duty >= self.lo:  # also NaN
+            return None
+        return self.hi if duty > self.hi else duty
+

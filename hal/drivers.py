@@ -15,7 +15,10 @@ Conventions of the drivers (sim_rig/devices/drivers.py models the same hardware)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from coopbeam_rt.configuration.wiring import DeviceWiring
 
@@ -35,7 +38,8 @@ class Output:
 
 
 class DriverEncoder:
-    """Encodes one device's three joint duties into its AO, counter and DO values."""
+    """One device's driver outputs (which pin drives what) and their safe levels; the per-tick
+    encoding of both devices is :class:`RigEncoder`'s."""
 
     def __init__(self, wiring: DeviceWiring, stop_band_v: float) -> None:
         self.band = stop_band_v
@@ -60,35 +64,56 @@ class DriverEncoder:
         self.ao = tuple(o for o in outs if o.kind == "ao")
         self.pwm = tuple(o for o in outs if o.kind == "pwm")
         self.do = tuple(o for o in outs if o.kind == "do")
-
-    def encode(self, duty, ao_out, pwm_out, do_out) -> None:
-        """duty: 3 signed values in [-1, 1] (clipped). Fills the three preallocated arrays in
-        the order of ``self.ao``, ``self.pwm``, ``self.do``."""
-        for k, o in enumerate(self.ao):
-            d = _clip(duty[o.joint]) * o.polarity
-            if o.role == "analog":
-                ao_out[k] = STOP_V if d == 0.0 else STOP_V + (1.0 if d > 0 else -1.0) * (self.band + abs(d) * (STOP_V - self.band))
-            else:
-                ao_out[k] = 0.0 if d == 0.0 else FULL_V * (self.mband + abs(d) * (1.0 - self.mband))
-        for k, o in enumerate(self.pwm):
-            d = _clip(duty[o.joint]) * o.polarity
-            if o.role == "pwm_md10c":
-                pwm_out[k] = abs(d)
-            else:
-                pwm_out[k] = 0.0 if d == 0.0 else self.mband + abs(d) * (1.0 - self.mband)
-        for k, o in enumerate(self.do):
-            do_out[k] = _clip(duty[o.joint]) * o.polarity > 0.0
+        self._safe_ao = [STOP_V if o.role == "analog" else 0.0 for o in self.ao]
 
     def safe(self, ao_out, pwm_out, do_out) -> None:
         """The levels that give zero motor voltage for this wiring (2.5 V in analog mode)."""
-        for k, o in enumerate(self.ao):
-            ao_out[k] = STOP_V if o.role == "analog" else 0.0
+        ao_out[:] = self._safe_ao
         pwm_out[:] = 0.0
         do_out[:] = False
 
 
-def _clip(d: float) -> float:
-    d = float(d)
-    if d != d:  # NaN: never drive on garbage
-        return 0.0
-    return 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
+
+class RigEncoder:
+    """Every device's duties -> levels in one pass (the per-tick path), into flat buffers
+    (all devices' AO, then counters, then DO lines, each in device order and within a device
+    in the order of its :class:`DriverEncoder`'s ``ao`` / ``pwm`` / ``do``).
+
+    Per output ``m = scale (band + |d| gain)``: an analog-mode MDDS10 level is ``2.5 +- m``
+    (2.5 V at d = 0), a magnitude (AO volts or PWM duty) is ``m`` (0 at d = 0), an MD10C duty is
+    ``|d|``; a direction line is ``d > 0``. d is the clipped duty times the channel's polarity.
+    """
+
+    def __init__(self, encoders: Sequence[DriverEncoder], ao: np.ndarray, pwm: np.ndarray, do: np.ndarray) -> None:
+        self._ao, self._pwm, self._do = memoryview(ao), memoryview(pwm), do
+        ao_plan, pwm_plan, do_plan = [], [], []
+        for i, e in enumerate(encoders):
+            for o in e.ao:
+                if o.role == "analog":  # (flat joint, polarity, level at 0, signed, scale, band, gain)
+                    ao_plan.append((3 * i + o.joint, float(o.polarity), STOP_V, True, 1.0, e.band, STOP_V - e.band))
+                else:
+                    ao_plan.append((3 * i + o.joint, float(o.polarity), 0.0, False, FULL_V, e.mband, 1.0 - e.mband))
+            for o in e.pwm:
+                if o.role == "pwm_md10c":
+                    pwm_plan.append((3 * i + o.joint, float(o.polarity), 0.0, False, 1.0, 0.0, 1.0))
+                else:
+                    pwm_plan.append((3 * i + o.joint, float(o.polarity), 0.0, False, 1.0, e.mband, 1.0 - e.mband))
+            do_plan.extend((3 * i + o.joint, float(o.polarity)) for o in e.do)
+        self._plan = ((self._ao, tuple(ao_plan)), (self._pwm, tuple(pwm_plan)))
+        self._do_plan = tuple(do_plan)
+
+    def encode(self, duty: Sequence[float]) -> None:
+        """duty: every device's 3 signed duties, flat (clipped to [-1, 1]; NaN is 0: never
+        drive on garbage)."""
+        d = [(1.0 if x > 1.0 else (-1.0 if x < -1.0 else float(x))) if x == x else 0.0 for x in duty]
+        for out, plan in self._plan:
+            k = 0
+            for j, pol, zero, signed, scale, band, gain in plan:
+                x = d[j] * pol
+                if x == 0.0:
+                    out[k] = zero
+                else:
+                    m = scale * (band + abs(x) * gain)
+                    out[k] = (zero + m if x > 0 else zero - m) if signed else m
+                k += 1
+        self._do[:] = [d[j] * pol > 0.0 for j, pol in self._do_plan]

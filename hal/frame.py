@@ -24,6 +24,9 @@ class SensorFrame:
     supply_v: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # sensors' rail per device
     raw_ai: list[np.ndarray] = field(default_factory=list)  # volts per device, task channel order
     raw_di: list[np.ndarray] = field(default_factory=list)  # line levels per device
+    # one cheap check for the loop: any Hall sensor in its diagnostic zone, any limit tripped,
+    # or the strain amplifier saturated (the e-stop is ``estop``)
+    any_fault: bool = False
 
     @property
     def sensor_fault(self) -> bool:

@@ -58,7 +58,7 @@ import numpy as np
 from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import DeviceWiring, physical_channel, terminal_name
 from hal.base import DeviceIO, HalError, RigIO
-from hal.counters import pwm_plan
+from hal.counters import PwmPlan
 
 _log = logging.getLogger(__name__)
 
@@ -339,6 +339,7 @@ class _NiDevice(DeviceIO):
         self.ai = self.di = self.ao = self.do = None
         self.ai_reader = self.di_reader = self.ao_writer = self.do_writer = None
         self.pwm_freq: list[float] = []
+        self.pwm_plans: list[PwmPlan] = []
         self.co: list[Any] = []
         self.co_writers: list[Any] = []
         try:
@@ -380,6 +381,7 @@ class _NiDevice(DeviceIO):
                 self.co.append(t)
                 self.co_writers.append(CounterWriter(t.out_stream, auto_start=True))
                 self.pwm_freq.append(pwm.frequency_hz)
+                self.pwm_plans.append(PwmPlan(pwm.frequency_hz))
             for t in (self.ai, self.di, self.ao, self.do):
                 if t is not None:
                     t.start()
@@ -432,7 +434,7 @@ class _NiDevice(DeviceIO):
         return 1
 
     def _write_co(self, k: int) -> int:
-        duty = pwm_plan(float(self.sent_pwm[k]), self.pwm_freq[k])
+        duty = self.pwm_plans[k](float(self.sent_pwm[k]))
         running = self.co_running[k]
         if duty is None:  # off: a stopped counter idles low
             if running is False:

@@ -13,7 +13,7 @@ import numpy as np
 from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import DeviceWiring, physical_channel, terminal_name
 from hal.base import DeviceIO, RigIO
-from hal.counters import pwm_plan
+from hal.counters import PwmPlan
 
 
 class _SimDevice(DeviceIO):
@@ -35,7 +35,8 @@ class _SimDevice(DeviceIO):
             self.do = self._task(system, f"{n}_do")
             for _, pfi in d.digital_outputs():
                 self.do.add_do_chan(physical_channel(n, pfi))
-            self.pwm_freq = [pwm.frequency_hz for _, pwm in d.pwm_outputs()]
+            self.pwm_freq = [float(pwm.frequency_hz) for _, pwm in d.pwm_outputs()]
+            self.pwm_plans = [PwmPlan(f) for f in self.pwm_freq]
             # one CO task per counter, so each can be stopped (idle low) on its own
             self.co = []
             for _, pwm in d.pwm_outputs():
@@ -66,22 +67,24 @@ class _SimDevice(DeviceIO):
         # On-demand outputs hold their last value, so unchanged DO lines and counter duties are
         # not rewritten: fewer driver calls per tick (what matters over USB and gRPC).
         self.ao.write(ao)
-        self.calls += 1
+        n = 1
         levels = do.tolist()
         if levels != self._last_do:
             self.do.write(levels)
             self._last_do = levels
-            self.calls += 1
-        for k, task in enumerate(self.co):
-            duty = pwm_plan(float(pwm_duty[k]), self.pwm_freq[k])
-            if duty == self._last_duty[k]:
+            n += 1
+        last = self._last_duty
+        for k, x in enumerate(pwm_duty.tolist()):
+            duty = self.pwm_plans[k](x)
+            if duty == last[k]:
                 continue
             if duty is None:
-                task.stop()
+                self.co[k].stop()
             else:
-                task.write_ctr_freq(self.pwm_freq[k], duty, auto_start=True)
-            self._last_duty[k] = duty
-            self.calls += 1
+                self.co[k].write_ctr_freq(self.pwm_freq[k], duty, auto_start=True)
+            last[k] = duty
+            n += 1
+        self.calls += n
 
     def close(self) -> None:
         for t in self.tasks:

@@ -333,7 +333,7 @@ class Harness:
                 plan = self._driver_plan[m]
                 supply = self.motor_supply_v[m]
                 if dev.present:
-                    ao, sig = dev._ao_v, dev._pfi_sig
+                    ao, sig = dev._ao_v, dev.pfi_signals()
                 else:  # unplugged: its outputs are unpowered
                     ao, sig = _DEAD_AO, _DEAD_PFI
                 (k1, n1), d1, j1, p1 = plan["mdds10"][0]

@@ -63,6 +63,8 @@ MIN_TICKS = 2
 MAX_TICKS = 2**32 - 1
 DEFAULT_CTR_TERMINAL = {0: 4, 1: 5}  # ctr0 -> PFI4, ctr1 -> PFI5
 
+_NO_BUFFER = np.empty(0)  # "no checked read buffer yet" (never passed by a caller)
+
 _TERM = {"RSE": "RSE", "NRSE": "NRSE", "DIFF": "DIFF", "DEFAULT": "DEFAULT"}
 
 
@@ -125,6 +127,15 @@ class _COChan:
     duty: float
     idle_high: bool
     terminal: str  # as set by the user; checked when the task starts
+    _pf: float = -1.0  # the frequency _period was computed for
+    _period: int = 0
+
+    @property
+    def period_ticks(self) -> int:
+        """Timebase ticks per period at ``frequency_hz`` (cached: asked on every duty write)."""
+        if self._pf != self.frequency_hz:
+            self._pf, self._period = self.frequency_hz, round(TIMEBASE_HZ / self.frequency_hz)
+        return self._period
 
 
 @dataclass
@@ -197,20 +208,31 @@ class EmulatedUSB6211:
         self._pfi_src: list[Optional[Union[str, int]]] = [None] * 4  # None, 'do' or counter
         self.counters = [_Counter(), _Counter()]
         self._reserved: dict[tuple[str, int], "EmulatedTask"] = {}
-        self._pfi_sig = [DigitalSignal.low()] * 4  # what PFI4..7 drive now (cached)
+        self._pfi_sig = [DigitalSignal.low()] * 4  # what PFI4..7 drive (see pfi_signals)
+        self._pfi_stale: set[int] = set()  # PFIs whose source changed since their signal was made
 
     def _refresh_pfi(self, i: int) -> None:
-        """Recompute the cached signal of PFI ``i`` (4..7) after a write, start or stop."""
-        src = self._pfi_src[i - 4]
-        if isinstance(src, int):
-            c = self.counters[src]
-            if c.running and c.pfi == i:
-                sig = DigitalSignal(c.duty, c.frequency_hz, c.phase, c.t0_s)
-            else:
-                sig = DigitalSignal.static(c.idle_high)
-        else:
-            sig = DigitalSignal.static(self._do_level[i - 4])
-        self._pfi_sig[i - 4] = sig
+        """PFI ``i`` (4..7) changed source or state (a write, start or stop): its signal is
+        rebuilt when someone looks at the pin (a counter's duty may change every tick; building
+        a signal nobody reads before the next change is wasted)."""
+        self._pfi_stale.add(i)
+
+    def pfi_signals(self) -> list[DigitalSignal]:
+        """What PFI4..7 drive now (index 0 = PFI4), as the device is powered. Rig side."""
+        if self._pfi_stale:
+            for i in self._pfi_stale:
+                src = self._pfi_src[i - 4]
+                if isinstance(src, int):
+                    c = self.counters[src]
+                    if c.running and c.pfi == i:
+                        sig = DigitalSignal(c.duty, c.frequency_hz, c.phase, c.t0_s)
+                    else:
+                        sig = DigitalSignal.static(c.idle_high)
+                else:
+                    sig = DigitalSignal.static(self._do_level[i - 4])
+                self._pfi_sig[i - 4] = sig
+            self._pfi_stale.clear()
+        return self._pfi_sig
 
     # -- rig side: inputs ------------------------------------------------------------------
 
@@ -240,7 +262,7 @@ class EmulatedUSB6211:
             raise ValueError(f"PFI{i} is not an output of the USB-6211")
         if not self.present:
             return DigitalSignal.low()
-        return self._pfi_sig[i - 4]
+        return self.pfi_signals()[i - 4]
 
     def pfi_level(self, pfi: Union[int, str], t_s: Optional[float] = None) -> bool:
         """Instantaneous level of PFI4..7 at ``t_s`` (default: the device's clock)."""
@@ -332,6 +354,9 @@ class EmulatedTask:
         self.running = False
         self.closed = False
         self._ai_plan: list[tuple[int, int, float, float]] = []
+        self._out: Optional[np.ndarray] = _NO_BUFFER  # the read buffer the fast path fills (see read)
+        self._out_mv: Any = None
+        self._di_pfis: tuple[int, ...] = ()
 
     # -- bookkeeping -----------------------------------------------------------------------
 
@@ -365,6 +390,7 @@ class EmulatedTask:
         return dev  # type: ignore[return-value]
 
     def _resolve(self, spec: str, kind: str) -> list[tuple[EmulatedUSB6211, str]]:
+        self._out = _NO_BUFFER  # the channels change: the read buffer is checked again
         if self.closed:
             raise_daq(E.INVALID_TASK, task_name=self.name)
         items = _expand(spec)
@@ -656,6 +682,31 @@ class EmulatedTask:
     def read(self, out: Optional[np.ndarray] = None) -> np.ndarray:
         """One sample per channel: volts (AI, float64) or levels (DI, bool)."""
         with self.system.lock:
+            dev = self.device
+            # the per-tick call: a started task whose device has not gone since (a removal or
+            # reset bumps the generation; a running task is bound and not cleared), into the
+            # buffer of the last call. Everything else, and every error, takes the general path.
+            if self.running and dev.generation == self._generation and out is self._out:
+                dev.calls += 1
+                mv = self._out_mv
+                if self.kind == "ai":
+                    if dev.ai_noise_v:
+                        return self._read_ai(dev, out)
+                    pins = dev.ai_pin_v
+                    floor = math.floor
+                    k = 0
+                    for p, q, lsb, inv in self._ai_plan:
+                        code = floor((pins[p] - pins[q] if q >= 0 else pins[p]) * inv + 0.5)
+                        mv[k] = (code if -32768 <= code <= 32767 else (32767 if code > 0 else -32768)) * lsb
+                        k += 1
+                    return out
+                if self.kind == "di":
+                    pins = dev.pfi_in_v
+                    k = 0
+                    for p in self._di_pfis:
+                        mv[k] = pins[p] >= LOGIC_THRESHOLD_V
+                        k += 1
+                    return out
             dev = self._check()
             if self.kind not in ("ai", "di"):
                 raise_daq(E.INVALID_PHYS_CHAN_TYPE, "read needs an AI or DI task", self.name)
@@ -666,26 +717,35 @@ class EmulatedTask:
                 out = np.empty(n, dtype=float if self.kind == "ai" else bool)
             elif out.shape[0] < n:
                 raise_daq(E.READ_BUFFER_TOO_SMALL, f"Required: {n}, given: {out.shape[0]}", self.name)
+            elif self.running and out.ndim == 1 and out.flags.c_contiguous and out.flags.writeable and \
+                    out.dtype == (np.float64 if self.kind == "ai" else np.bool_):
+                # this buffer, checked, is what the next calls may fill directly
+                self._out, self._out_mv = out, memoryview(out)
+                self._di_pfis = tuple(c.pfi for c in self._chans) if self.kind == "di" else ()
             if self.kind == "di":
                 pins = dev.pfi_in_v
                 for k, c in enumerate(self._chans):
                     out[k] = pins[c.pfi] >= LOGIC_THRESHOLD_V
                 return out
-            pins = dev.ai_pin_v
-            sigma = dev.ai_noise_v
-            noise = dev._noise
-            floor = math.floor
-            for k, (p, q, lsb, inv) in enumerate(self._ai_plan):
-                v = pins[p] - pins[q] if q >= 0 else pins[p]
-                if sigma:
-                    v += sigma * noise.normal()
-                code = floor(v * inv + 0.5)
-                if code > 32767:
-                    code = 32767
-                elif code < -32768:
-                    code = -32768
-                out[k] = code * lsb
-            return out
+            return self._read_ai(dev, out)
+
+    def _read_ai(self, dev: EmulatedUSB6211, out: np.ndarray) -> np.ndarray:
+        """Quantise every channel (with the device's noise, if any) into ``out``."""
+        pins = dev.ai_pin_v
+        sigma = dev.ai_noise_v
+        noise = dev._noise
+        floor = math.floor
+        for k, (p, q, lsb, inv) in enumerate(self._ai_plan):
+            v = pins[p] - pins[q] if q >= 0 else pins[p]
+            if sigma:
+                v += sigma * noise.normal()
+            code = floor(v * inv + 0.5)
+            if code > 32767:
+                code = 32767
+            elif code < -32768:
+                code = -32768
+            out[k] = code * lsb
+        return out
 
     # -- writes ----------------------------------------------------------------------------
 
@@ -704,6 +764,22 @@ class EmulatedTask:
     def write(self, data: Any) -> int:
         """Write one value per channel: volts (AO) or levels (DO). Returns samples written (1)."""
         with self.system.lock:
+            dev = self.device
+            if self.running and self.kind == "ao" and dev.generation == self._generation \
+                    and type(data) is np.ndarray and data.shape == (len(self._chans),):
+                # the per-tick call: a started AO task, a vector of the right length
+                vals = data.tolist()
+                ok = True
+                for c, v in zip(self._chans, vals):
+                    if not c.min_val <= v <= c.max_val:  # also NaN
+                        ok = False
+                        break
+                if ok:
+                    dev.calls += 1
+                    aov = dev._ao_v
+                    for c, v in zip(self._chans, vals):
+                        aov[c.index] = math.floor(v / AO_LSB_V + 0.5) * AO_LSB_V
+                    return 1
             dev = self._check()
             if self.kind == "ao":
                 vals = [float(v) for v in self._values(data)]
@@ -732,6 +808,25 @@ class EmulatedTask:
     def write_ctr_freq(self, frequency_hz: Any, duty_cycle: Any, auto_start: bool = True) -> int:
         """Update pulse frequency and duty (one value, or one per channel) while generating."""
         with self.system.lock:
+            dev = self.device
+            if self.running and self.kind == "co" and len(self._chans) == 1 and type(duty_cycle) is float \
+                    and dev.generation == self._generation:
+                # the per-tick call: a new duty for a running one-counter task at its frequency
+                c = self._chans[0]
+                if frequency_hz == c.frequency_hz and 0.0 < duty_cycle < 1.0:
+                    period = c.period_ticks
+                    high = round(duty_cycle * period)
+                    if MIN_TICKS <= high <= period - MIN_TICKS:
+                        dev.calls += 1
+                        c.duty = duty_cycle
+                        ctr = dev.counters[c.counter]
+                        ad = high / period
+                        if ad != ctr.duty:
+                            x = ctr.phase + ctr.frequency_hz * (dev.time_s - ctr.t0_s)
+                            ctr.phase, ctr.t0_s = x - math.floor(x), dev.time_s
+                            ctr.duty = ad
+                            dev._refresh_pfi(ctr.pfi)
+                        return 1
             dev = self._check()
             if self.kind != "co":
                 raise_daq(E.INVALID_PHYS_CHAN_TYPE, "write_ctr_freq needs a counter output task",
