@@ -169,8 +169,8 @@ def _fmt(runs) -> str:
 
 
 def test_kick_decays_measurably_faster_with_the_law(runs) -> None:
-    """Measured (seed 0): 1.9-2.1 1/s without (structural 1.04 plus the chain's back-EMF through
-    the frame), ~3 1/s with k_w = 5000 N/m; amplitude at 0.3 s 0.54 -> 0.33 mm."""
+    """Measured (seed 0): 2.06 1/s without (structural 1.04, the rest the chain's back-EMF),
+    3.16 1/s with k_w = 5000 N/m; amplitude at 0.3 s 0.544 -> 0.334 mm (docs/vfc-clamped.md)."""
     none, law = runs["none"], runs["law"]
     assert law["amp"][0] == pytest.approx(none["amp"][0], rel=0.05)  # the same kick
     assert law["rate"] > 1.25 * none["rate"], _fmt(runs)
