@@ -106,8 +106,6 @@ class RigIO(ABC):
         self._encoder = RigEncoder(self.encoders, self._ao_all, self._pwm_all, self._do_all)
         self._encoded: list[float] | None = None  # the duties the output arrays hold, if any
         self._calls_closed = 0  # driver calls of devices closed since construction
-        # execution-time instrumentation, as LinuxCNC's .time / .tmax per function
-        self.read_time = self.read_tmax = self.write_time = self.write_tmax = 0.0
 
     # --- backend hooks ----------------------------------------------------------------------
     @abstractmethod
@@ -166,15 +164,10 @@ class RigIO(ABC):
         """One read of every sensor of both manipulators, calibrated (SI)."""
         if self.state is not State.ACTIVE and self.state is not State.INACTIVE:
             raise HalError(f"read in state {self.state.value}")
-        t0 = time.perf_counter()
         self._read_devices()
         f = self.frame
         f.t = now = time.monotonic()
         self._decoder.decode(self._ai_all, self._di_all, now)
-        dt = time.perf_counter() - t0
-        self.read_time = dt
-        if dt > self.read_tmax:
-            self.read_tmax = dt
         return f
 
     def write(self, command: Command) -> None:
@@ -182,16 +175,11 @@ class RigIO(ABC):
         if self.state is not State.ACTIVE:
             self.safe()
             return
-        t0 = time.perf_counter()
         duty = command.duty.ravel().tolist()
         if duty != self._encoded:  # the arrays already hold an unchanged command's levels
             self._encoder.encode(duty)
             self._encoded = duty
         self._write_devices()
-        dt = time.perf_counter() - t0
-        self.write_time = dt
-        if dt > self.write_tmax:
-            self.write_tmax = dt
 
     def safe(self) -> None:
         """Write the levels that give zero motor voltage. Raises HalError if a device fails

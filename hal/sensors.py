@@ -157,6 +157,7 @@ class FrameDecoder:
                            for i, r in enumerate(ai_roles) for j in range(3))
         self._supply = tuple(ai_off[i] + r["supply_monitor"] if "supply_monitor" in r else None
                              for i, r in enumerate(ai_roles))
+        self._supply_pick = None if None in self._supply else _picker(self._supply)  # the usual wiring
         self._nominal = float(h.nominal_supply)
         self._valid = h.valid
         self.strain_index = next(((i, r["strain_gauge"]) for i, r in enumerate(ai_roles) if "strain_gauge" in r), None)
@@ -186,7 +187,8 @@ class FrameDecoder:
         a = ai.tolist()
         d = di.tolist()
         nominal = self._nominal
-        sup = [a[k] if k is not None else math.nan for k in self._supply]
+        sup = self._supply_pick(a) if self._supply_pick is not None else \
+            [a[k] if k is not None else math.nan for k in self._supply]
         den = [s if s > 0 else nominal for s in sup]  # NaN fails '> 0': the nominal supply
         lo, hi = self._valid
         q = []

@@ -769,16 +769,15 @@ class EmulatedTask:
                     and type(data) is np.ndarray and data.shape == (len(self._chans),):
                 # the per-tick call: a started AO task, a vector of the right length
                 vals = data.tolist()
-                ok = True
                 for c, v in zip(self._chans, vals):
-                    if not c.min_val <= v <= c.max_val:  # also NaN
-                        ok = False
+                    if not c.min_val <= v <= c.max_val:  # also NaN: the general path raises
                         break
-                if ok:
+                else:
                     dev.calls += 1
                     aov = dev._ao_v
+                    floor = math.floor
                     for c, v in zip(self._chans, vals):
-                        aov[c.index] = math.floor(v / AO_LSB_V + 0.5) * AO_LSB_V
+                        aov[c.index] = floor(v / AO_LSB_V + 0.5) * AO_LSB_V
                     return 1
             dev = self._check()
             if self.kind == "ao":
