@@ -32,6 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--backend", choices=("sim", "ni"), default="sim")
     ap.add_argument("--daq", default=None)
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "rig.yaml")
+    ap.add_argument("--spin-us", type=float, default=None,
+                    help="wall clock: spin this long before each deadline (default: the daemon's)")
+    ap.add_argument("--telemetry", default="rrd", help="lateness: the telemetry sink (default rrd)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
@@ -41,7 +44,9 @@ def main(argv=None) -> int:
         else:
             opts = RunOptions(a.config, backend=a.backend, daq=a.daq, trajectory="hold",
                               duration=a.seconds or 300.0, approach_s=0.5, clock="wall",
-                              rate_hz=a.rate, telemetry="rrd", out_dir=Path(tmp))
+                              rate_hz=a.rate, telemetry=a.telemetry, out_dir=Path(tmp))
+            if a.spin_us is not None:
+                opts.spin_s = a.spin_us * 1e-6
         s = Daemon(opts).run()
     out = {"what": a.what, "final_state": s["final_state"], "faults": s["faults"], "ticks": s["ticks"],
            "rate_hz": s["rate_hz"], "backend": a.backend, **s["timing"],

@@ -103,7 +103,7 @@ class Daemon:
         cfg = self.cfg
         self.dt = 1.0 / opts.rate_hz if opts.rate_hz else cfg.simulation.dt_s
         self.params = system_params(cfg, "nominal")
-        self.controller = factory.cooperative_controller(cfg)
+        self.controller = factory.cooperative_controller(cfg, self.dt)  # the loop's dt (ClampedVFC)
         self.drive = factory.drive_model(cfg)
         # filter cut-offs at their design values, capped below Nyquist for slow (HIL) rates
         nyq = 0.5 / self.dt

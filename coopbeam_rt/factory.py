@@ -6,6 +6,8 @@ One place maps config sections onto runtime objects, so the simulator, the repro
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from coopbeam_rt.configuration import RigConfig, system_params
@@ -14,7 +16,7 @@ from coopbeam_rt.configuration.schema import HoldTrajectory, SinusoidTrajectory
 from coopbeam_rt.control import trajectory as traj
 from coopbeam_rt.control.ctc import ComputedTorque
 from coopbeam_rt.control.fatac import Fatac, FatacGains
-from coopbeam_rt.control.vfc import VFC
+from coopbeam_rt.control.vfc import VFC, ClampedVFC
 from coopbeam_rt.model.params import SystemParams
 from coopbeam_rt.model.slow_subsystem import SlowSubsystem
 
@@ -46,8 +48,16 @@ def ctc(cfg: RigConfig) -> ComputedTorque:
     return ComputedTorque(nominal.dynamics, np.array(cfg.ctc.kp), np.array(cfg.ctc.kv))
 
 
-def vfc(cfg: RigConfig) -> VFC:
-    return VFC(cfg.vfc.lambda_, cfg.vfc.gain, cfg.vfc.sigma)
+def vfc(cfg: RigConfig, dt: float | None = None) -> VFC | ClampedVFC:
+    """The config's vibration law. ``dt``: the loop period (ClampedVFC integrates per tick);
+    default the simulation step."""
+    v = cfg.vfc
+    if v.law == "clamped":
+        c = v.clamped
+        return ClampedVFC(c.k_w_n_per_m, cfg.simulation.dt_s if dt is None else dt, k_v=c.k_v_n_s_per_m,
+                          highpass_hz=c.highpass_hz,
+                          force_limit=math.inf if c.force_limit_n is None else c.force_limit_n)
+    return VFC(v.lambda_, v.gain, v.sigma)
 
 
 def trajectory(cfg: RigConfig, start: np.ndarray | None = None) -> traj.Trajectory:
@@ -78,11 +88,11 @@ def drive_model(cfg: RigConfig):
                       a.gear_ratio, cfg.wiring.calibration.drivers.supply_v, a.duty_limit)
 
 
-def cooperative_controller(cfg: RigConfig):
+def cooperative_controller(cfg: RigConfig, dt: float | None = None):
     """Section 6's per-manipulator FATACs + VFC on the nominal geometry."""
     from coopbeam_rt.control.cooperative import CooperativeController
 
     if cfg.fatac.manipulators is None:
         raise ValueError("fatac.mode is not 'per_manipulator'")
     fatacs = tuple(Fatac(fatac_gains(g)) for g in cfg.fatac.manipulators)
-    return CooperativeController(system_params(cfg, "nominal"), fatacs, vfc(cfg))
+    return CooperativeController(system_params(cfg, "nominal"), fatacs, vfc(cfg, dt))

@@ -212,7 +212,7 @@ MALFORMED: list[tuple[str, Callable[[dict[str, Any]], None], list[str]]] = [
     ("missing leaf", _del("plant.beam.youngs_modulus_pa"),
      ["plant.beam.youngs_modulus_pa: missing required key"]),
     ("section is null", _set("vfc", None),
-     ["vfc: expected a mapping with the keys lambda, gain, sigma, got null"]),
+     ["vfc: expected a mapping with the keys lambda, gain, sigma, law, clamped, got null"]),
     ("three arms", _three_arms,
      ["plant.arms: expected a list of exactly 2 arms (3 given)"]),
     ("two links", _two_links,

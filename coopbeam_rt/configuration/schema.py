@@ -407,12 +407,29 @@ class CtcConfig(_Section):
     kv: Gain
 
 
+class ClampedVfcConfig(_Section):
+    """ClampedVFC (docs/vfc-clamped.md): F_n = -(k_w w~ + k_v v'), w~ the high-passed deflection."""
+
+    k_w_n_per_m: PositiveFloat = 5000.0
+    k_v_n_s_per_m: Number = 0.0
+    highpass_hz: PositiveFloat = 3.0
+    force_limit_n: Optional[PositiveFloat] = None  # None: no limit beyond the drives' own
+
+
 class VfcConfig(_Section):
-    """Velocity feedback for the fast subsystem (eq. 52): Phi = K Omega lambda, Omega = lambda^sigma."""
+    """Velocity feedback for the fast subsystem (eq. 52): Phi = K Omega lambda, Omega = lambda^sigma.
+
+    ``law``: "paper" is eq. (52) as written; "clamped" is the law re-derived for grasps clamped
+    to the beam through position-controlled arms (docs/vfc-clamped.md), which damps the
+    emulated beam where eq. (52) measurably does not. The paper's law stays the default: it is
+    the experiment being reproduced, and the clamped law's gain was tuned on the emulator's
+    arm response, to be re-measured on the rig before use."""
 
     lambda_: PositiveFloat = Field(alias="lambda")
     gain: PositiveFloat  # K
     sigma: Number
+    law: Literal["paper", "clamped"] = "paper"
+    clamped: ClampedVfcConfig = Field(default_factory=ClampedVfcConfig)
 
 
 class BeamModelConfig(_Section):
