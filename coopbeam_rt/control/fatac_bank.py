@@ -34,7 +34,7 @@ def _diagonal(m: np.ndarray) -> bool:
 
 
 class FatacBank:
-    """n FATACs stepped together. ``u`` (n, 3) holds the last outputs (N, N, N m)."""
+    """n FATACs stepped together. ``u_rows`` holds the last outputs (per arm 3 floats: N, N, N m)."""
 
     def __init__(self, fatacs: Sequence[Fatac]) -> None:
         self.fatacs = tuple(fatacs)
@@ -45,7 +45,7 @@ class FatacBank:
         self.stacked = all(
             f.beta == f0.beta and f.basis.period == f0.basis.period
             and _diagonal(f.lam) and _diagonal(f.kd) for f in self.fatacs)
-        self.u = np.zeros((n, 3))
+        self._u = np.zeros((n, 3))  # the per-arm fallback's outputs
         self.weight_norms = [0.0] * n  # after the last step's update (the safety monitor's input)
         self.u_rows: list[list[float]] = [[0.0] * 3 for _ in range(n)]  # ``u`` as floats
         if not self.stacked:
@@ -67,12 +67,13 @@ class FatacBank:
             f.gamma = self._gamma[i]  # a view: in-place changes to a Fatac's gamma reach the bank
         self._decay = np.empty((n, 1, 1))
         self._decay_for = math.nan
-        self._psi = np.ones((n, 7))  # (v', v, 1) per arm
+        # per arm (v', v, 1) and s dt side by side: one assignment from the float rows per tick
+        self._rows = np.ones((n, 10))
+        self._psi = self._rows[:, :7]
         self._z = np.empty(b)
         self._phi3 = np.empty((n, 7, b))
         self._phi = self._phi3.reshape(n, 7 * b)  # kron(psi, z), a view
         self._wphi = np.empty((n, 3, 1))
-        self._s = np.empty((n, 3, 1))
         self._gphi = np.empty((n, 1, 7 * b))
         self._dw = np.empty_like(self.weights)
         self._norm2 = np.empty((n, 1, 1))
@@ -80,34 +81,34 @@ class FatacBank:
         self._psi3 = self._psi[:, :, None]
         self._phi_col = self._phi[:, :, None]
         self._gphi2 = self._gphi.reshape(n, 7 * b)
-        self._s2 = self._s.reshape(n, 3)
+        self._s = self._rows[:, 7:, None]
         self._wphi2 = self._wphi.reshape(n, 3)
         self._w_row, self._w_col = self._wflat[:, None, :], self._wflat[:, :, None]
 
     def step(self, t: float, x: Rows, xd: Rows, x_des: Rows, xd_des: Rows, xdd_des: Rows, dt: float,
-             adapt: bool = True) -> np.ndarray:
+             adapt: bool = True) -> list[list[float]]:
         """U_cr of every arm for this tick (eq. 40), then the weights advance by dt: what
         ``Fatac.step`` does for each arm. Inputs: per arm 3 values (lists or arrays)."""
         if not self.stacked:
             for i, f in enumerate(self.fatacs):
-                self.u[i] = f.step(t, np.asarray(x[i], float), np.asarray(xd[i], float),
+                self._u[i] = f.step(t, np.asarray(x[i], float), np.asarray(xd[i], float),
                                    np.asarray(x_des[i], float), np.asarray(xd_des[i], float),
                                    np.asarray(xdd_des[i], float), dt, adapt=adapt)
                 self.weight_norms[i] = f.weight_norm()
-            self.u_rows = self.u.tolist()
-            return self.u
+            self.u_rows = self._u.tolist()
+            return self.u_rows
         n = len(self.fatacs)
-        s_rows, sdt_rows, psi_rows = [], [], []
+        s_rows, rows = [], []
         for i in range(n):
             xi, xdi, gi, gdi, gddi, lam = x[i], xd[i], x_des[i], xd_des[i], xdd_des[i], self._lam[i]
             e0, e1, e2 = xi[0] - gi[0], xi[1] - gi[1], xi[2] - gi[2]
             d0, d1, d2 = xdi[0] - gdi[0], xdi[1] - gdi[1], xdi[2] - gdi[2]
             le0, le1, le2 = lam[0] * e0, lam[1] * e1, lam[2] * e2
-            s_rows.append([d0 + le0, d1 + le1, d2 + le2])
-            sdt_rows.append([(d0 + le0) * dt, (d1 + le1) * dt, (d2 + le2) * dt])
-            psi_rows.append([gddi[0] - lam[0] * d0, gddi[1] - lam[1] * d1, gddi[2] - lam[2] * d2,
-                             gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0])
-        self._psi[...] = psi_rows
+            s0, s1, s2 = d0 + le0, d1 + le1, d2 + le2
+            s_rows.append((s0, s1, s2))
+            rows.append([gddi[0] - lam[0] * d0, gddi[1] - lam[1] * d1, gddi[2] - lam[2] * d2,
+                         gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0, s0 * dt, s1 * dt, s2 * dt])
+        self._rows[...] = rows
         z = self.basis.evaluate(t, self._z)
         np.multiply(self._psi3, z, out=self._phi3)
         np.matmul(self.weights, self._phi_col, out=self._wphi)
@@ -117,7 +118,6 @@ class FatacBank:
             w, s, kd, sc = wphi[i], s_rows[i], self._kd[i], self._scale[i]
             u_rows.append([(w[0] - kd[0] * s[0]) * sc[0], (w[1] - kd[1] * s[1]) * sc[1],
                            (w[2] - kd[2] * s[2]) * sc[2]])
-        self.u[...] = u_rows
         self.u_rows = u_rows
         if adapt:
             # W_i -= (s_i dt) outer (phi_i Gamma_i): dt rides on s, so Gamma is read live
@@ -127,11 +127,15 @@ class FatacBank:
                     np.subtract(1.0, self._sigma * dt, out=self._decay.reshape(n))
                     self._decay_for = dt
                 np.multiply(self.weights, self._decay, out=self.weights)
-            self._s2[...] = sdt_rows
             np.multiply(self._s, self._gphi, out=self._dw)
             np.subtract(self.weights, self._dw, out=self.weights)
         np.matmul(self._w_row, self._w_col, out=self._norm2)  # |W_i|_F^2, one batched product
         norms = self.weight_norms
         for i, v in enumerate(self._norm2.ravel().tolist()):
             norms[i] = math.sqrt(v)
-        return self.u
+        return u_rows
+
+    @property
+    def u(self) -> np.ndarray:
+        """The last outputs as an (n, 3) array (a copy; the loop reads ``u_rows``)."""
+        return np.array(self.u_rows)
