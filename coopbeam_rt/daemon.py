@@ -39,6 +39,7 @@ from hal.base import HalError
 from hal.frame import Command
 
 log = logging.getLogger("coopbeam_rt.daemon")
+_ZERO3 = np.zeros(3)  # X_d' = X_d'' = 0 while STOPPING (read only)
 
 
 @dataclass
@@ -123,6 +124,8 @@ class Daemon:
         self.rig = None
         self.hal = self._open_hal()
         self._stop_requested: Optional[str] = None
+        self._x_des = np.zeros(3)  # this tick's X_d (telemetry, metrics)
+        self._ramp_t0: Optional[float] = None  # start of the STOPPING ramp
         self.run_dir = new_run_dir(opts.out_dir)
         # the summary's RMSE and deflection as running sums: constant memory however long the
         # run (a growing per-tick log would also fault in fresh locked pages inside ticks)
@@ -278,6 +281,7 @@ class Daemon:
     def _loop(self) -> None:
         o, dt = self.opts, self.dt
         duration = (o.duration if o.duration is not None else self.cfg.simulation.duration_s) + o.approach_s
+        rig_step = None
         if o.clock == "lockstep":
             if self.rig is None:
                 raise HalError("lockstep needs the in-process emulator (--backend sim)")
@@ -295,10 +299,10 @@ class Daemon:
                 except ImportError:
                     pass
         self.latch.start()
-        ramp_t0 = None
+        self._ramp_t0 = None
         clock.start()
         stats = self.stats
-        ctl, est, drive, hal, latch, cmd = self.controller, self.estimator, self.drive, self.hal, self.latch, self.cmd
+        est, hal, latch, cmd = self.estimator, self.hal, self.latch, self.cmd
         perf = time.perf_counter
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
         plant = self.rig.plant if self.rig is not None else None
@@ -314,47 +318,25 @@ class Daemon:
                 break
             t_io = perf() - t0
             t1 = perf()
-            if frame.estop:
-                self._fault("e-stop pressed", estop=True)
-                break
-            reason = self.monitors.sensors(frame)
-            if reason:
-                self._fault(reason)
-                break
-            est.update(frame.q, frame.deflection)
-            if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
-                latch.stop(self._stop_requested or "trajectory complete")
-                self.notifier.stopping(status=f"STOPPING: {latch.reason}")
-                self._event(f"RUNNING -> STOPPING: {latch.reason}")
-            x_des, xd_des, xdd_des = self.trajectory.sample(min(t, duration))
-            if latch.state is State.STOPPING:
-                ramp_t0 = t if ramp_t0 is None else ramp_t0
-                xd_des, xdd_des = np.zeros(3), np.zeros(3)
-            tau = ctl.step(t, frame.q, est.joint_rates, x_des, xd_des, xdd_des, est.midpoint[2], est.vdot, dt,
-                           prefused=self._prefused)
-            drive.duty_rows(ctl.tau_rows, ctl.qd_des_rows, out=cmd.duty)  # back-EMF feed-forward on the reference speed
-            if ramp_t0 is not None:
-                k = max(0.0, 1.0 - (t - ramp_t0) / o.ramp_s)
-                cmd.duty *= k
-                if k == 0.0:
-                    latch.stopped()
-            reason = (self.monitors.control(tau, cmd.duty, ctl.weight_norms)
-                      or self.monitors.stuck(cmd.duty))
-            if reason:
-                self._fault(reason)
+            stop = self._compute(t, frame, duration)
+            if stop is not None:
+                self._fault(*stop)
                 break
             t_c = perf() - t1
             t2 = perf()
             try:
                 hal.write(cmd)
-                if o.clock == "wall" and self.rig is not None:
-                    rig_step(dt)
             except HalError as exc:
                 self._fault(str(exc))
                 break
             t_io += perf() - t2
+            if rig_step is not None:  # the in-process emulator advances one period (wall clock)
+                t3 = perf()
+                rig_step(dt)
+                stats.emulator.add(perf() - t3)
             stats.compute.add(t_c)
             stats.io.add(t_io)
+            x_des = self._x_des
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
             metrics.add(t, x_des, est.midpoint, frame.deflection,
@@ -366,6 +348,39 @@ class Daemon:
             if stats.consecutive_overruns >= o.max_consecutive_overruns:
                 self._fault(f"watchdog: {stats.consecutive_overruns} consecutive overruns")
                 break
+
+    def _compute(self, t: float, frame, duration: float) -> Optional[tuple[str, bool]]:
+        """One tick's work between the read and the write (DESIGN "One tick" steps 2-5): the
+        safety checks of the frame, estimation, X_d(t), both FATACs + VFC, actuation and the
+        checks of the control path. Leaves the duties in ``self.cmd``; returns (reason,
+        is_estop) when the rig must stop, else None. ``bench_daemon.py compute`` times this."""
+        latch, est, ctl, dt = self.latch, self.estimator, self.controller, self.dt
+        if frame.estop:
+            return "e-stop pressed", True
+        reason = self.monitors.sensors(frame)
+        if reason:
+            return reason, False
+        est.update(frame.q, frame.deflection)
+        if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
+            latch.stop(self._stop_requested or "trajectory complete")
+            self.notifier.stopping(status=f"STOPPING: {latch.reason}")
+            self._event(f"RUNNING -> STOPPING: {latch.reason}")
+        x_des, xd_des, xdd_des = self.trajectory.sample(min(t, duration))
+        self._x_des = x_des
+        if latch.state is State.STOPPING:
+            self._ramp_t0 = t if self._ramp_t0 is None else self._ramp_t0
+            xd_des = xdd_des = _ZERO3
+        tau = ctl.step(t, frame.q, est.joint_rates, x_des, xd_des, xdd_des, est.midpoint[2], est.vdot, dt,
+                       prefused=self._prefused)
+        duty = self.cmd.duty
+        self.drive.duty_rows(ctl.tau_rows, ctl.qd_des_rows, out=duty)  # back-EMF fed forward on the reference
+        if self._ramp_t0 is not None:
+            k = max(0.0, 1.0 - (t - self._ramp_t0) / self.opts.ramp_s)
+            duty *= k
+            if k == 0.0:
+                latch.stopped()
+        reason = self.monitors.control(tau, duty, ctl.weight_norms) or self.monitors.stuck(duty)
+        return None if reason is None else (reason, False)
 
     # --- summary ----------------------------------------------------------------------------
     def _summary(self, t_wall0: float) -> dict:

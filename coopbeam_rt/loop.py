@@ -60,15 +60,19 @@ class TimingStats:
         self.lateness = Histogram()  # wake-up after the deadline
         self.compute = Histogram()  # estimation + control + safety + actuation
         self.io = Histogram()  # HAL read + write
+        self.emulator = Histogram()  # the in-process emulator's step on the wall clock (sim only)
         self.overruns = 0
         self.consecutive_overruns = 0
         self.max_consecutive_overruns = 0
         self.skipped = 0
 
     def summary(self) -> dict:
-        return {"lateness": self.lateness.summary_us(), "compute": self.compute.summary_us(),
-                "io": self.io.summary_us(), "overruns": self.overruns, "skipped_ticks": self.skipped,
-                "max_consecutive_overruns": self.max_consecutive_overruns}
+        out = {"lateness": self.lateness.summary_us(), "compute": self.compute.summary_us(),
+               "io": self.io.summary_us(), "overruns": self.overruns, "skipped_ticks": self.skipped,
+               "max_consecutive_overruns": self.max_consecutive_overruns}
+        if self.emulator.n:
+            out["emulator"] = self.emulator.summary_us()
+        return out
 
 
 class WallClock:
