@@ -56,6 +56,9 @@ class RunOptions:
     overrun: str = "skip"  # skip | catch_up
     spin_s: float = 2e-4  # wall clock: sleep to this long before each deadline, then spin (lateness)
     max_consecutive_overruns: int = 10
+    # a HAL round (read + write) longer than this: FAULT. A USB or gRPC round takes 1-6 ms; this
+    # VM alone stalls a thread for up to ~50 ms now and then (benchmarks/bench_platform.py)
+    io_stall_s: float = 0.1
     out_dir: Path = Path("runs")
     telemetry: str = "off"  # off | rrd:PATH | spawn | grpc:URL
     realtime: bool = True  # SCHED_FIFO etc. where permitted (wall clock only)
@@ -307,6 +310,7 @@ class Daemon:
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
         plant = self.rig.plant if self.rig is not None else None
         metrics = self.metrics
+        io_stall_s = o.io_stall_s
         for _ in range(n_max):
             t = clock.t
             self._t = latch.t = t
@@ -330,6 +334,9 @@ class Daemon:
                 self._fault(str(exc))
                 break
             t_io += perf() - t2
+            if t_io > io_stall_s:  # a hung driver call that still returned: stop before the next
+                self._fault(f"I/O stall: the HAL round took {1e3 * t_io:.1f} ms (limit {1e3 * io_stall_s:.0f} ms)")
+                break
             if rig_step is not None:  # the in-process emulator advances one period (wall clock)
                 t3 = perf()
                 rig_step(dt)

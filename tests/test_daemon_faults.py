@@ -104,3 +104,27 @@ def test_overrun_watchdog_stops_the_rig():
     assert any("watchdog" in f and "overruns" in f for f in s["faults"]), s["faults"]
     assert s["timing"]["overruns"] >= 5
     assert_safe(d)
+
+
+def test_an_io_stall_stops_the_rig_with_its_reason():
+    """A HAL read that hangs for 10 periods and then returns: FAULT naming the stall, safe
+    outputs (a read that never returns is the gRPC deadline's / DAQmx timeout's job, a HAL
+    fault, and systemd's WatchdogSec's beyond that)."""
+    import time as _time
+
+    d = Daemon(RunOptions(RIG, trajectory="hold", duration=2.0, approach_s=0.2, clock="wall",
+                          rate_hz=500, realtime=False, io_stall_s=0.01))
+    orig, calls = d.hal.read, [0]
+
+    def hangs_once():
+        calls[0] += 1
+        if calls[0] == 60:
+            _time.sleep(0.02)
+        return orig()
+
+    d.hal.read = hangs_once
+    s = d.run()
+    assert s["final_state"] == "FAULT"
+    assert any(f.startswith("I/O stall") for f in s["faults"]), s["faults"]
+    assert 55 <= s["ticks"] <= 60
+    assert_safe(d)
