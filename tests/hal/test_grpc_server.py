@@ -6,12 +6,10 @@ stopped levels) and both server flavours."""
 from __future__ import annotations
 
 import re
-import selectors
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import grpc
 import nidaqmx
@@ -19,6 +17,7 @@ import numpy as np
 import pytest
 from nidaqmx.constants import AcquisitionType, LineGrouping, TerminalConfiguration
 from nidaqmx.errors import DaqError, DaqReadError, DaqWriteError, RpcError
+from hal_testing import CONFIG, ROOT, stop_cli
 from nidaqmx.grpc_session_options import SessionInitializationBehavior as B
 
 from coopbeam_rt.configuration import load_config
@@ -27,30 +26,6 @@ from hal.frame import Command
 from hal.grpc_server import ControlClient, EmulatorServer, held_pose
 from hal.grpc_server.control import _loopback
 from hal.grpc_server.servicer import IMPLEMENTED
-
-ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "config" / "rig.yaml"
-
-
-def start_cli(*args: str) -> tuple[subprocess.Popen, int]:
-    p = subprocess.Popen([sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve", *args], cwd=ROOT,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    sel = selectors.DefaultSelector()
-    sel.register(p.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout=30):
-        p.kill()
-        raise RuntimeError("the emulator did not start within 30 s")
-    line = p.stdout.readline()
-    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
-    if m is None:
-        p.kill()
-        raise RuntimeError(f"unexpected first line {line!r}; stderr: {p.stderr.read()}")
-    return p, int(m.group(1))
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(CONFIG)
 
 
 @pytest.fixture(scope="module")
@@ -325,39 +300,31 @@ def test_the_aio_flavour_serves_the_backend_too(cfg):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_the_cli_serves_the_rig_plant_and_stops_cleanly_on_a_signal(cfg, sig):
-    p, port = start_cli("--port", "0")  # default: the full rig plant
-    try:
-        with ControlClient(f"127.0.0.1:{port}") as ctl:
-            assert ctl.state()["plant"] == "RigPlant"
-            io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}").configure()
-            io.activate()
-            f = io.read()
-            truth = np.array(ctl.state()["joint_angles_rad"])
-            assert np.abs(f.q - truth).max() < 0.06  # sensor error + a few ms of a slowly sagging rig
-            cmd = Command()
-            cmd.duty[:] = 0.4
-            io.write(cmd)
-            assert np.all(np.abs(ctl.state(after_ticks=2)["motor_voltage_v"]) > 1.0)
-            io._channel = None  # leave it driving: the server must stop the outputs itself
-        p.send_signal(sig)
-        out, err = p.communicate(timeout=20)
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode == 0, err
+def test_the_cli_serves_the_rig_plant_and_stops_cleanly_on_a_signal(cfg, emulator_cli, sig):
+    p, port = emulator_cli()  # default: the full rig plant
+    with ControlClient(f"127.0.0.1:{port}") as ctl:
+        assert ctl.state()["plant"] == "RigPlant"
+        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}").configure()
+        io.activate()
+        f = io.read()
+        truth = np.array(ctl.state()["joint_angles_rad"])
+        assert np.abs(f.q - truth).max() < 0.06  # sensor error + a few ms of a slowly sagging rig
+        cmd = Command()
+        cmd.duty[:] = 0.4
+        io.write(cmd)
+        assert np.all(np.abs(ctl.state(after_ticks=2)["motor_voltage_v"]) > 1.0)
+        io._channel = None  # leave it driving: the server must stop the outputs itself
+    code, out, err = stop_cli(p, sig)
+    assert code == 0, err
     assert "outputs at their stopped levels, motor voltages [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]" in out
 
 
-def test_the_cli_refuses_a_taken_port_and_a_bad_config(tmp_path):
-    p, port = start_cli("--plant", "held")
-    try:
-        r = subprocess.run([sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve", "--plant", "held",
-                            "--port", str(port)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert r.returncode == 2 and "cannot listen" in r.stderr
-    finally:
-        p.send_signal(signal.SIGTERM)
-        p.communicate(timeout=20)
+def test_the_cli_refuses_a_taken_port_and_a_bad_config(emulator_cli, tmp_path):
+    p, port = emulator_cli("--plant", "held")
+    r = subprocess.run([sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve", "--plant", "held",
+                        "--port", str(port)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "cannot listen" in r.stderr
+    assert stop_cli(p)[0] == 0
     bad = tmp_path / "bad.yaml"
     bad.write_text("nonsense: 1\n")
     r = subprocess.run([sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve", "--config", str(bad)],

@@ -1,0 +1,50 @@
+"""Fixtures of the HAL tests (helpers: hal_testing.py)."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+from hal_testing import CONFIG, start_cli, stop_cli
+
+from coopbeam_rt.configuration import RigConfig, load_config
+from hal.grpc_server import ControlClient
+
+
+@pytest.fixture()
+def emulator_cli() -> Iterator[Callable[..., tuple[subprocess.Popen, int]]]:
+    """``emulator_cli(*args)`` starts the CLI server (see :func:`hal_testing.start_cli`);
+    whatever is still running at the end of the test is killed."""
+    started: list[subprocess.Popen] = []
+
+    def start(*args: str, **kw: Any) -> tuple[subprocess.Popen, int]:
+        p, port = start_cli(*args, **kw)
+        started.append(p)
+        return p, port
+
+    yield start
+    for p in started:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=20)
+
+
+@pytest.fixture(scope="module")
+def cfg() -> RigConfig:
+    return load_config(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def held_server() -> Iterator[tuple[int, ControlClient]]:
+    """A held-pose emulator (deterministic truth) in its own process, for a whole module:
+    (port, control client). It must exit 0 at the end."""
+    p, port = start_cli("--plant", "held")
+    ctl = ControlClient(f"127.0.0.1:{port}")
+    try:
+        yield port, ctl
+    finally:
+        ctl.close()
+        code, out, err = stop_cli(p)
+        assert code == 0, (out, err)

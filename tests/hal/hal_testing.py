@@ -1,0 +1,120 @@
+"""Helpers shared by the HAL tests (fixtures are in conftest.py): the emulator CLI in its own
+process, an in-process real-time emulator answering the same control calls, the sensor model's
+error bounds and what "safe" looks like on the emulated pins."""
+
+from __future__ import annotations
+
+import json
+import re
+import selectors
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from coopbeam_rt.configuration import RigConfig
+from hal.grpc_server import ControlClient, ControlService, EmulatorProcess, make_emulator
+from hal.grpc_server.control import ControlError
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = ROOT / "config" / "rig.yaml"
+
+
+# --- the emulator CLI ----------------------------------------------------------------------------
+
+
+def start_cli(*args: str, config: Path | None = CONFIG) -> tuple[subprocess.Popen, int]:
+    """``python -m coopbeam_rt.cli.emulator serve ARGS`` on 127.0.0.1 (port 0 unless ARGS say
+    otherwise); returns (process, port) once it prints its listening line."""
+    cmd = [sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve"]
+    if "--port" not in args:
+        cmd += ["--port", "0"]
+    if config is not None and "--config" not in args:
+        cmd += ["--config", str(config)]
+    p = subprocess.Popen([*cmd, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    if not sel.select(timeout=30):
+        p.kill()
+        raise RuntimeError("the emulator did not start within 30 s")
+    line = p.stdout.readline()
+    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
+    if m is None:
+        p.kill()
+        raise RuntimeError(f"unexpected first line {line!r}; stderr: {p.stderr.read()}")
+    return p, int(m.group(1))
+
+
+def stop_cli(p: subprocess.Popen, sig: int = signal.SIGTERM) -> tuple[int, str, str]:
+    """Signal the server and wait: (exit code, stdout, stderr)."""
+    p.send_signal(sig)
+    try:
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return p.returncode, out, err
+
+
+# --- the same emulator in-process -----------------------------------------------------------------
+
+
+class LocalControl(ControlClient):
+    """:class:`ControlClient`'s calls on an in-process emulator: the same JSON requests to the
+    same :class:`ControlService`, without the gRPC hop (so the sim backend's tests drive and
+    check the emulator exactly as the ni backend's do)."""
+
+    def __init__(self, service: ControlService) -> None:  # noqa: D107 - no channel
+        self.service = service
+
+    def call(self, op: str, **kwargs: Any) -> dict[str, Any]:
+        try:
+            return json.loads(json.dumps(self.service.handle(json.loads(json.dumps({"op": op, **kwargs})))))
+        except ControlError as exc:
+            raise RuntimeError(f"{exc.code}: {exc}") from None
+
+    def close(self) -> None:
+        pass
+
+
+def start_local_emulator(cfg: RigConfig) -> tuple[Any, EmulatorProcess, LocalControl]:
+    """A held-pose harness stepped in real time on a thread (as the CLI server does), and its
+    control: (harness, emulator, control). Stop it with ``emulator.stop()``."""
+    harness, plant = make_emulator(cfg, "held")
+    em = EmulatorProcess(harness, plant, cfg.simulation.dt_s)
+    em.start()
+    return harness, em, LocalControl(ControlService(em))
+
+
+# --- what the sensor model allows and what "safe" is ------------------------------------------------
+
+
+def hall_error_bound(cfg: RigConfig) -> float:
+    """Angle error the sensor model allows: linearity + 4 sigma noise + 1 LSB of +-10 V, in rad."""
+    em, cal = cfg.wiring.emulation, cfg.wiring.calibration.hall
+    volts = em.hall_linearity_fraction * cal.supply_v + 4 * em.hall_noise_v + 20 / 65536
+    return volts / cal.supply_v * cal.electrical_angle_rad / (cal.high_fraction - cal.low_fraction)
+
+
+def strain_error_bound(cfg: RigConfig) -> float:
+    """Deflection error of one strain read: 4 sigma of the amplifier noise, in m (+ rounding)."""
+    return 4 * cfg.wiring.emulation.strain_noise_v / abs(cfg.wiring.calibration.strain_gauge.gain_v_per_m) + 1e-6
+
+
+def outputs_safe(state: dict[str, Any], device: str) -> bool:
+    """Sign-magnitude MDDS10 (config/rig.yaml): AO 0 V, every PFI output low (counter stopped)."""
+    d = state["daqs"][device]
+    return all(abs(v) < 1e-3 for v in d["ao_v"]) and all(s["duty"] == 0.0 for s in d["pfi_out"])
+
+
+def arm_stopped(state: dict[str, Any], arm: int) -> bool:
+    return all(v == 0.0 for v in state["motor_voltage_v"][arm - 1])
+
+
+def miswired(cfg: RigConfig, **md10c: Any) -> RigConfig:
+    """The config with device 1's MD10C wiring changed past the schema (as if hand-edited)."""
+    d0, d1 = cfg.wiring.devices
+    drivers = d0.drivers.model_copy(update={"md10c": d0.drivers.md10c.model_copy(update=md10c)})
+    bad = d0.model_copy(update={"drivers": drivers})
+    return cfg.model_copy(update={"wiring": cfg.wiring.model_copy(update={"devices": (bad, d1)})})
