@@ -194,42 +194,42 @@ class RigIO(ABC):
         self._encoded = None
 
     # --- moving the numbers: the backend may overlap the devices (ni does) -------------------
-    def _read_devices(self) -> None:
-        """Every device reads into its part of the AI / DI buffers. The first failure is a
-        latched fault (``_fail``). Backends may override this to serve the devices
-        concurrently; the contract is the same."""
+    def _device_round(self, phase: str) -> tuple[int, BaseException] | None:
+        """One phase of a round on every device: ``"read"`` fills the input buffers,
+        ``"write"`` sends the output buffers (every device is tried even if one fails).
+        Returns (device index, exception) of the first failure, or None. This is the backend's
+        concurrency hook: the default calls the devices one after the other; ni overlaps them."""
+        failed = None
         for i, io in enumerate(self._io):
             try:
-                io.read(self._ai[i], self._di[i])
-            except Exception as exc:  # noqa: BLE001
-                self._fail(exc, f"reading {self.devices[i].name}")
+                if phase == "read":
+                    io.read(self._ai[i], self._di[i])
+                else:
+                    io.write(self._ao[i], self._pwm[i], self._do[i])
+            except Exception as exc:  # noqa: BLE001 - keep going: the other device must go safe too
+                if failed is None:
+                    failed = (i, exc)
+        return failed
+
+    def _read_devices(self) -> None:
+        failed = self._device_round("read")
+        if failed is not None:
+            self._fail(failed[1], f"reading {self.devices[failed[0]].name}")
 
     def _write_devices(self) -> None:
-        """Every device writes its output arrays; all are tried even if one fails, then the
-        first failure is a latched fault (unless in ERROR already: then it keeps trying the
-        safe levels quietly)."""
-        first: BaseException | None = None
-        where = 0
-        for i, io in enumerate(self._io):
-            try:
-                io.write(self._ao[i], self._pwm[i], self._do[i])
-            except Exception as exc:  # noqa: BLE001 - keep going: the other device must go safe too
-                if first is None:
-                    first, where = exc, i
-        if first is not None and self.state is not State.ERROR:
-            self._fail(first, f"writing {self.devices[where].name}")
+        failed = self._device_round("write")
+        # in ERROR the fault is latched already: keep trying the safe levels without raising again
+        if failed is not None and self.state is not State.ERROR:
+            self._fail(failed[1], f"writing {self.devices[failed[0]].name}")
 
     def _fail(self, exc: BaseException, what: str) -> None:
+        """Latch ``HalError`` (keeping the DAQmx code), write the safe levels to whatever
+        device still answers, raise."""
         code = self._error_code(exc)
         self.fault = HalError(f"{what}: {exc}", code)
         self.state = State.ERROR
-        # best effort: safe levels on whatever device still answers
         self._set_safe()
-        for i, io in enumerate(self._io):
-            try:
-                io.write(self._ao[i], self._pwm[i], self._do[i])
-            except Exception:  # noqa: BLE001
-                pass
+        self._device_round("write")  # best effort: failures here are the fault we latch
         raise self.fault from exc
 
     def _close_devices(self) -> None:

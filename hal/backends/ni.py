@@ -27,10 +27,13 @@ Per tick: one read per input kind, one write per output kind; the DO lines and t
 written only when their value changes (they hold their state, and every tick's AI read still
 proves the device is there); after any error on a device its next write is unconditional.
 
-The two devices (and the calls of each) run concurrently on a small pool of threads: the base
-class reads (writes) device 0 then device 1, and device 0's call launches the whole round so
-that device 1's call only collects its result (``concurrency="call"``, the default: every
-read or write of the round in flight at once; ``"device"``: one thread per device; ``"none"``).
+The two devices (and the calls of each) run concurrently on a small pool of threads, through
+the base class's concurrency hook (``RigIO._device_round``): every call of a read (write)
+phase is launched at once, then the results are collected device by device
+(``concurrency="call"``, the default: every read or write of the round in flight at once;
+``"device"``: one thread per device; ``"none"``: one after the other). A device's own
+``read()``/``write()`` is a lone call of that device alone (the safe-outputs command's
+per-device path).
 
 ``writes="confirmed"`` (default): ``write()`` returns when every write has been answered.
 ``writes="posted"``: ``write()`` returns once the writes are issued (as LinuxCNC's hm2_eth posts
@@ -233,7 +236,7 @@ class _Chain:
 
 
 class _Round:
-    """Both devices' calls of one read (or write) phase, launched together by device 0."""
+    """Both devices' calls of one read (or write) phase, launched together."""
 
     def __init__(self, concurrency: str) -> None:
         self.concurrency = concurrency
@@ -260,7 +263,7 @@ class _Round:
     def launch(self, phase: str, posted: bool = False) -> None:
         """Start every device's calls of ``phase`` ("read" / "write") at once; unless the writes
         are ``posted``, device 0's first call (its chain, for "device") runs on the calling thread.
-        Each device's read()/write() collects its own results."""
+        ``NiIO._device_round`` collects the results, device by device."""
         self.drain()
         pool = self.pool
         if pool is None:
@@ -327,8 +330,8 @@ class _NiDevice(DeviceIO):
         self.posted_exc: Optional[BaseException] = None  # a posted write's failure, for the next call
         n = d.name
         b = backend
-        # the base class's preallocated arrays of this device: a round launched by device 0
-        # reads into / writes from these
+        # the base class's preallocated arrays of this device: a round reads into / writes
+        # from these
         self.ai_buf, self.di_buf = b._ai[index], b._di[index]
         self.ao_buf, self.pwm_buf, self.do_buf = b._ao[index], b._pwm[index], b._do[index]
         self.sent_ao = np.zeros(self.ao_buf.shape)
@@ -481,11 +484,6 @@ class _NiDevice(DeviceIO):
         if exc is not None and was_posted and self.posted_exc is None:
             self.posted_exc = exc
 
-    def _raise_posted(self) -> None:
-        exc, self.posted_exc = self.posted_exc, None
-        if exc is not None:
-            raise exc
-
     def _run_now(self, phase: str) -> Optional[BaseException]:
         self.settle()
         self.pending = [j.arm() for j in (self.write_jobs if phase == "write" else self.read_jobs)]
@@ -493,16 +491,15 @@ class _NiDevice(DeviceIO):
             j.run()
         return self.wait_pending()
 
-    # -- DeviceIO ------------------------------------------------------------------------------
+    def take_posted(self) -> Optional[BaseException]:
+        """The failure of an earlier round's posted write, once (it is this call's error)."""
+        exc, self.posted_exc = self.posted_exc, None
+        return exc
+
+    # -- DeviceIO: a lone call of this device (the rounds go through NiIO._device_round) --------
     def read(self, ai_out: np.ndarray, di_out: np.ndarray) -> None:
-        r = self.backend._round
-        if r.devices and r.devices[0] is self and ai_out is self.ai_buf and di_out is self.di_buf:
-            r.launch("read")  # the base class's round: every device reads into its own arrays
-        if self.phase == "read":
-            exc = self.wait_pending()
-        else:  # not part of a launched round (a lone call): read now
-            exc = self._run_now("read")
-        self._raise_posted()  # the previous round's posted write failed: that is this call's error
+        exc = self._run_now("read")
+        exc = self.take_posted() or exc
         if exc is not None:
             raise exc
         if ai_out is not self.ai_buf:
@@ -511,30 +508,13 @@ class _NiDevice(DeviceIO):
             np.copyto(di_out, self.di_buf)
 
     def write(self, ao: np.ndarray, pwm_duty: np.ndarray, do: np.ndarray) -> None:
-        b = self.backend
-        r = b._round
-        if r.devices and r.devices[0] is self and ao is self.ao_buf and pwm_duty is self.pwm_buf and do is self.do_buf:
-            # the base class's round: it has filled every device's output arrays before this call
-            r.launch("write", posted=b.posted_writes and b._confirm == 0)
-        same = (self.phase == "write" and np.array_equal(ao, self.sent_ao) and np.array_equal(pwm_duty, self.sent_pwm)
-                and np.array_equal(do, self.sent_do))
-        if self.phase == "write" and self.posted:
-            self._raise_posted()
-            if same:
-                return  # in flight: collected (and any error raised) by the next call
-            self.settle()
-        elif self.phase == "write":
-            exc = self.wait_pending()
-            if exc is not None:
-                raise exc
-            if same:
-                return
-        # not launched for these values (a lone call, or they changed since): write them now
+        """Exactly these levels, now, confirmed (the safe-outputs command's per-device path)."""
+        self.settle()
         np.copyto(self.sent_ao, ao)
         np.copyto(self.sent_pwm, pwm_duty)
         np.copyto(self.sent_do, do)
         exc = self._run_now("write")
-        self._raise_posted()
+        exc = self.take_posted() or exc
         if exc is not None:
             raise exc
 
@@ -615,7 +595,9 @@ class NiIO(RigIO):
         if self._channel is None:
             import grpc
 
-            ch = grpc.insecure_channel(self.grpc_target)
+            # no transparent retries: a call that fails is that tick's fault (and a write must
+            # not go out late); it also spares the retry machinery's per-call buffering
+            ch = grpc.insecure_channel(self.grpc_target, options=[("grpc.enable_retries", 0)])
             if self.rpc_timeout_s is not None:
                 ch = deadline_channel(ch, self.rpc_timeout_s)
             self._channel = ch
@@ -649,6 +631,21 @@ class NiIO(RigIO):
         dev = _NiDevice(self, index, wiring)
         self._round.add(dev)
         return dev
+
+    def _device_round(self, phase: str) -> tuple[int, BaseException] | None:
+        """Both devices' calls of this phase in flight at once (``concurrency``), each device's
+        results collected in order; posted writes (``writes="posted"``, outside ``safe()`` and
+        the fault path) are left in flight, and an earlier posted write's failure is this
+        round's."""
+        posted = phase == "write" and self.posted_writes and self._confirm == 0
+        self._round.launch(phase, posted=posted)
+        failed = None
+        for i, dev in enumerate(self._io):
+            exc = dev.wait_pending() if not posted else None
+            exc = dev.take_posted() or exc
+            if exc is not None and failed is None:
+                failed = (i, exc)
+        return failed
 
     def safe(self) -> None:
         """The safe levels, always confirmed (never posted): when this returns they are out."""
