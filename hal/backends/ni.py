@@ -337,7 +337,7 @@ class _NiDevice(DeviceIO):
         self.sent_ao = np.zeros(self.ao_buf.shape)
         self.sent_pwm = np.zeros(self.pwm_buf.shape)
         self.sent_do = np.zeros(self.do_buf.shape, dtype=bool)
-        self.do_last = np.zeros(self.do_buf.shape, dtype=bool)
+        self.do_last: list[bool] = []  # the levels the lines hold (when do_valid)
         self.do_valid = False  # do_last is what the lines hold
         self.ai = self.di = self.ao = self.do = None
         self.ai_reader = self.di_reader = self.ao_writer = self.do_writer = None
@@ -399,14 +399,17 @@ class _NiDevice(DeviceIO):
             reads.append(self._read_ai)
         if self.di_reader is not None:
             reads.append(self._read_di)
-        writes: list[Callable[[], int]] = []
+        # each write with the test of whether it makes a call this round (None: always), so
+        # that a round hands only real calls to the pool's threads
+        writes: list[tuple[Callable[[], int], Optional[Callable[[], bool]]]] = []
         if self.ao_writer is not None:
-            writes.append(self._write_ao)
+            writes.append((self._write_ao, None))
         if self.do_writer is not None:
-            writes.append(self._write_do)
-        writes.extend(lambda k=k: self._write_co(k) for k in range(len(self.co)))
+            writes.append((self._write_do, self._do_needed))
+        writes.extend(((lambda k=k: self._write_co(k)), (lambda k=k: self._co_needed(k))) for k in range(len(self.co)))
         self.read_jobs = [_Job(f) for f in reads]
-        self.write_jobs = [_Job(f) for f in writes]
+        self.write_jobs = [_Job(f) for f, _ in writes]
+        self._write_plan = [(j, needed) for j, (_, needed) in zip(self.write_jobs, writes)]
         self._chains = {"read": _Job(_Chain(self.read_jobs)), "write": _Job(_Chain(self.write_jobs))}
 
     def _task(self, nidaqmx: Any, kind_name: str) -> Any:
@@ -427,27 +430,36 @@ class _NiDevice(DeviceIO):
         self.ao_writer.write_one_sample(self.sent_ao, self.timeout)
         return 1
 
+    def _do_needed(self) -> bool:
+        """The direction lines must be written: they changed, or their state is unknown."""
+        return not (self.do_valid and self.backend.write_on_change and self.sent_do.tolist() == self.do_last)
+
     def _write_do(self) -> int:
-        if self.do_valid and self.backend.write_on_change and np.array_equal(self.sent_do, self.do_last):
+        if not self._do_needed():
             return 0
         self.do_valid = False
         self.do_writer.write_one_sample_one_line(self.sent_do, self.timeout)
-        np.copyto(self.do_last, self.sent_do)
+        self.do_last = self.sent_do.tolist()
         self.do_valid = True
         return 1
 
-    def _write_co(self, k: int) -> int:
+    def _co_needed(self, k: int) -> bool:
+        """Counter k must be written (or stopped): its duty changed, or its state is unknown."""
         duty = self.pwm_plans[k](float(self.sent_pwm[k]))
         running = self.co_running[k]
         if duty is None:  # off: a stopped counter idles low
-            if running is False:
-                return 0
+            return running is not False
+        return not (running is True and duty == self.co_duty[k] and self.backend.write_on_change)
+
+    def _write_co(self, k: int) -> int:
+        if not self._co_needed(k):
+            return 0
+        duty = self.pwm_plans[k](float(self.sent_pwm[k]))
+        if duty is None:
             self.co_running[k] = None
             self.co[k].stop()
             self.co_running[k] = False
             return 1
-        if running is True and duty == self.co_duty[k] and self.backend.write_on_change:
-            return 0
         self.co_running[k] = None
         self.co_writers[k].write_one_sample_pulse_frequency(self.pwm_freq[k], duty, self.timeout)
         self.co_running[k] = True
@@ -455,11 +467,13 @@ class _NiDevice(DeviceIO):
         return 1
 
     def jobs(self, phase: str) -> list[_Job]:
-        if phase == "write":  # the values this round sends (write() compares with them)
+        """This round's calls of ``phase``; for "write", the base class's output arrays become
+        the values sent, and only the writes that make a call are returned."""
+        if phase == "write":
             np.copyto(self.sent_ao, self.ao_buf)
             np.copyto(self.sent_pwm, self.pwm_buf)
             np.copyto(self.sent_do, self.do_buf)
-            return self.write_jobs
+            return [j for j, needed in self._write_plan if needed is None or needed()]
         return self.read_jobs
 
     def chain_job(self, phase: str) -> _Job:
