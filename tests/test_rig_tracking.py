@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import rig_loop
+
 from coopbeam_rt import factory
 from coopbeam_rt.configuration import load_config, system_params
 from coopbeam_rt.control import trajectory as traj
@@ -66,28 +68,16 @@ def run_rig(cfg, *, printed_sign: bool = False, feedback: str = "ls", vfc: bool 
     (``ctl.qd_des``, the design), "measured" (the estimator's rates) or "none".
     ``estimator``: keyword arguments for Estimator (filter cut-offs, order, fusion).
     """
-    from hal.backends.sim import SimIO
-    from hal.frame import Command
-    from sim_rig.rig import EmulatedRig
-
-    rig = EmulatedRig(cfg, seed=seed)
-    io = SimIO(cfg, rig.system).configure()
-    io.activate()
-    dt = cfg.simulation.dt_s
-    nominal = system_params(cfg, "nominal")
-    built = factory.cooperative_controller(cfg)
-    ctl = CooperativeController(nominal, built.fatacs, built.vfc if vfc else None, grasp_feedback=feedback)
+    loop = rig_loop.build(cfg, "config" if vfc else None, seed=seed, feedback=feedback, estimator=estimator)
+    rig, io, ctl, drive, est, cmd, dt = loop.rig, loop.io, loop.ctl, loop.drive, loop.est, loop.cmd, loop.dt
     if printed_sign:  # eq. (51) as printed: W' = +Q^-1 Z s (right only for e = X_d - X)
         for f in ctl.fatacs:
             f.gamma *= -1.0  # in place: the bank reads each Fatac's gamma through a view
-    drive = factory.drive_model(cfg)
-    est = Estimator(nominal, dt, **(estimator or {}))
     circle = factory.trajectory(cfg)
     period = cfg.trajectory.period_s
     start = circle.sample(0.0)[0]
     zero = np.zeros(3)
     zero6 = np.zeros((2, 3))
-    cmd = Command()
     n_hold, n_run = int(round(hold_s / dt)), int(round(turns * period / dt))
     err_true = np.zeros((n_run, 3))
     err_est = np.zeros((n_run, 3))

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import rig_loop
+
 from coopbeam_rt.control.vfc import VFC, ClampedVFC
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,25 +91,11 @@ def kicked_decay(cfg, law, *, seed: int = 0) -> dict:
     """Hold the start pose with ``law`` as the controller's vibration law (None: none), kick
     mode 1 at HOLD_S, return the decay rate of its amplitude over FIT and the amplitudes."""
     from coopbeam_rt import factory
-    from coopbeam_rt.configuration import system_params
-    from coopbeam_rt.control.cooperative import CooperativeController
-    from coopbeam_rt.estimation import Estimator
-    from hal.backends.sim import SimIO
-    from hal.frame import Command
-    from sim_rig.rig import EmulatedRig
 
-    rig = EmulatedRig(cfg, seed=seed)
-    io = SimIO(cfg, rig.system).configure()
-    io.activate()
-    dt = cfg.simulation.dt_s
-    nominal = system_params(cfg, "nominal")
-    built = factory.cooperative_controller(cfg)
-    ctl = CooperativeController(nominal, built.fatacs, law)
-    drive = factory.drive_model(cfg)
-    est = Estimator(nominal, dt)
+    loop = rig_loop.build(cfg, law, seed=seed)
+    rig, io, ctl, drive, est, cmd, dt = loop.rig, loop.io, loop.ctl, loop.drive, loop.est, loop.cmd, loop.dt
     start = factory.trajectory(cfg).sample(0.0)[0]
     zero = np.zeros(3)
-    cmd = Command()
     plant = rig.plant
     phi0 = float(plant.modes.shape(0.0)[0])
     omega = float(plant.modes.omega[0])

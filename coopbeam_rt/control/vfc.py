@@ -36,7 +36,16 @@ import math
 
 import numpy as np
 
-__all__ = ["VFC", "ClampedVFC"]
+__all__ = ["VFC", "ClampedVFC", "split_normal_force"]
+
+
+def split_normal_force(total: float, theta: float, out: np.ndarray) -> np.ndarray:
+    """``total`` (N) along the beam normal (-sin th, cos th), half at each grasp, no moments,
+    into ``out`` = [F1x F1y M1 F2x F2y M2]: the minimum-norm split F_ff^+ gives (eq. 10)."""
+    half = 0.5 * total
+    fx, fy = -math.sin(theta) * half, math.cos(theta) * half
+    out[0], out[1], out[2], out[3], out[4], out[5] = fx, fy, 0.0, fx, fy, 0.0
+    return out
 
 
 class VFC:
@@ -79,17 +88,7 @@ class VFC:
         Writes into ``out`` if given, else into an internal buffer that the next call
         overwrites (copy it if you keep it).
         """
-        f = self._out if out is None else out
-        half = 0.5 * beam_mass * (-self.phi * vdot)
-        fx = -math.sin(theta) * half
-        fy = math.cos(theta) * half
-        f[0] = fx
-        f[1] = fy
-        f[2] = 0.0
-        f[3] = fx
-        f[4] = fy
-        f[5] = 0.0
-        return f
+        return split_normal_force(beam_mass * (-self.phi * vdot), theta, self._out if out is None else out)
 
     @staticmethod
     def f_ff(theta: float, beam_mass: float) -> np.ndarray:
@@ -196,14 +195,4 @@ class ClampedVFC:
         """Grasp wrenches [F1x F1y M1 F2x F2y M2] (N, N m): F_n / 2 along the beam normal at
         each grasp. Same signature as :meth:`VFC.forces` (``beam_mass`` unused). Advances the
         integrator: once per tick."""
-        f = self._out if out is None else out
-        half = 0.5 * self.normal_force(vdot)
-        fx = -math.sin(theta) * half
-        fy = math.cos(theta) * half
-        f[0] = fx
-        f[1] = fy
-        f[2] = 0.0
-        f[3] = fx
-        f[4] = fy
-        f[5] = 0.0
-        return f
+        return split_normal_force(self.normal_force(vdot), theta, self._out if out is None else out)
