@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 
 
 def positive_float(text: str) -> float:
@@ -15,3 +16,17 @@ def positive_float(text: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
     return v
+
+
+def cpu_list(text: str) -> list[int]:
+    """``--cpus``: CPU numbers this process may run on, e.g. ``1`` or ``2,3``."""
+    try:
+        cpus = sorted({int(c) for c in text.split(",")})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPU numbers like 1 or 2,3, got {text!r}") from None
+    allowed = os.sched_getaffinity(0)
+    bad = [c for c in cpus if c not in allowed]
+    if bad:
+        raise argparse.ArgumentTypeError(f"CPU {bad[0]} is not one this process may use "
+                                         f"(allowed: {','.join(map(str, sorted(allowed)))})")
+    return cpus

@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coopbeam_rt.cli.argtypes import positive_float
+from coopbeam_rt.cli.argtypes import cpu_list, positive_float
 from coopbeam_rt.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -38,6 +38,9 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
     p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
                    help="each run writes DIR/<time>/summary.json and config.yaml")
     p.add_argument("--seed", type=int, default=None, help="emulator seed (sim)")
+    p.add_argument("--cpus", type=cpu_list, default=None, metavar="N[,N...]",
+                   help="wall clock: the CPUs the loop is pinned to (default: the last allowed one; "
+                   "the telemetry process gets the others)")
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -68,7 +71,7 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     opts = RunOptions(config=args.config, backend=args.backend, daq=args.daq, duration=args.duration,
                       trajectory=args.trajectory, clock=clock, rate_hz=args.rate,
                       approach_s=args.approach, overrun=args.overrun, out_dir=args.out,
-                      telemetry=args.telemetry, seed=args.seed)
+                      telemetry=args.telemetry, seed=args.seed, cpus=args.cpus)
     daemon = Daemon(opts, cfg)
     install_signal_handlers(daemon)
     summary = daemon.run()
