@@ -119,7 +119,7 @@ class Daemon:
         if self._prefused:
             self.controller.fusion = self.estimator.fusion
             self.controller._arms = self.estimator.fusion.arms
-        limits = [g.weight_norm_limit for g in cfg.fatac.manipulators]
+        limits = [g.weight_norm_limit for g in (cfg.fatac.manipulators or (cfg.fatac.combined,))]
         self.monitors = Monitors(self.dt, weight_norm_limit=min((v for v in limits if v), default=None))
         self.latch = SafetyLatch()
         self.stats = TimingStats()

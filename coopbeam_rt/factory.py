@@ -89,10 +89,13 @@ def drive_model(cfg: RigConfig):
 
 
 def cooperative_controller(cfg: RigConfig, dt: float | None = None):
-    """Section 6's per-manipulator FATACs + VFC on the nominal geometry."""
+    """The rig's controller: Section 6's per-manipulator FATACs (``fatac.mode:
+    per_manipulator``) or Section 5's one midpoint FATAC (``combined``), + the VFC, on the
+    nominal geometry. ``dt``: the loop period (for laws that integrate per tick)."""
     from coopbeam_rt.control.cooperative import CooperativeController
 
-    if cfg.fatac.manipulators is None:
-        raise ValueError("fatac.mode is not 'per_manipulator'")
-    fatacs = tuple(Fatac(fatac_gains(g)) for g in cfg.fatac.manipulators)
-    return CooperativeController(system_params(cfg, "nominal"), fatacs, vfc(cfg, dt))
+    if cfg.fatac.mode == "combined":
+        fatacs: tuple[Fatac, ...] = (Fatac(fatac_gains(cfg.fatac.combined)),)
+    else:
+        fatacs = tuple(Fatac(fatac_gains(g)) for g in cfg.fatac.manipulators)
+    return CooperativeController(system_params(cfg, "nominal"), fatacs, vfc(cfg, dt), mode=cfg.fatac.mode)

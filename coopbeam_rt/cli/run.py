@@ -62,9 +62,8 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = load_config(args.config)
-    if cfg.wiring is None or cfg.actuation is None or cfg.fatac.manipulators is None:
-        raise UserError(f"{args.config}: the daemon needs wiring, actuation and per-manipulator fatac "
-                        "sections (see config/rig.yaml)")
+    if cfg.wiring is None or cfg.actuation is None:
+        raise UserError(f"{args.config}: the daemon needs wiring and actuation sections (see config/rig.yaml)")
     clock = args.clock or ("lockstep" if args.backend == "sim" else "wall")
     if clock == "lockstep" and args.backend != "sim":
         raise UserError("--clock lockstep needs --backend sim (real hardware runs on the wall clock)")

@@ -48,6 +48,7 @@ from coopbeam_rt.control.vfc import VFC
 from coopbeam_rt.model.params import SystemParams
 
 _GRASP_FEEDBACK = ("ls", "chord", "per_arm")
+_MODES = ("per_manipulator", "combined")
 _TWO_PI = 2.0 * math.pi
 
 
@@ -100,6 +101,22 @@ def _grasp_map(theta: float, h: float) -> tuple[list[float], list[float]]:
     s, c = math.sin(theta), math.cos(theta)
     return ([1.0, 0.0, h * s, 0.0, 1.0, -h * c, 0.0, 0.0, 1.0],
             [1.0, 0.0, -h * s, 0.0, 1.0, h * c, 0.0, 0.0, 1.0])
+
+
+def _min_norm_wrenches(theta: float, h: float, u0: float, u1: float, u2: float) -> list[float]:
+    """The grasp wrenches w = R_r (R_r^T R_r)^-1 U (6 floats) with R_r^T w = U: the minimum-norm
+    split of a midpoint force U (what SlowSubsystem.task_to_joint_torques does, eq. 15). With
+    R_r = [R_1; R_2] of eq. (16), R_r^T R_r = diag(2, 2, 2 (1 + h^2)) for every theta, so the
+    solve is three divisions: the load is shared equally, no internal squeeze."""
+    v0, v1, v2 = 0.5 * u0, 0.5 * u1, u2 / (2.0 * (1.0 + h * h))
+    r1, r2 = _grasp_map(theta, h)
+    return [*_mat_vec(r1, v0, v1, v2), *_mat_vec(r2, v0, v1, v2)]
+
+
+def _mat_vec_t(m: list[float], v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """m^T v for a row-major 3x3 m."""
+    return (m[0] * v0 + m[3] * v1 + m[6] * v2, m[1] * v0 + m[4] * v1 + m[7] * v2,
+            m[2] * v0 + m[5] * v1 + m[8] * v2)
 
 
 def _mat_vec(m: list[float], v0: float, v1: float, v2: float) -> tuple[float, float, float]:
@@ -201,10 +218,22 @@ class CooperativeController:
     torques. The per-tick state is kept as plain floats; ``grasp``, ``grasp_des`` and the
     like are numpy views of it built on request (telemetry and tests)."""
 
-    def __init__(self, params: SystemParams, fatacs: tuple[Fatac, Fatac], vfc: VFC | None, *,
-                 grasp_feedback: str = "ls", internal_free: bool = False) -> None:
+    def __init__(self, params: SystemParams, fatacs: tuple[Fatac, ...], vfc: VFC | None, *,
+                 grasp_feedback: str = "ls", internal_free: bool = False, mode: str = "per_manipulator") -> None:
+        """``mode="per_manipulator"`` (Section 6): ``fatacs`` is one FATAC per arm, each in its
+        grasp's task space. ``mode="combined"`` (Section 5's controller on the rig): one FATAC on
+        the fused midpoint pose, its force U split to the grasps with the minimum norm
+        (``_min_norm_wrenches``)."""
         if grasp_feedback not in _GRASP_FEEDBACK:
             raise ValueError(f"grasp_feedback must be one of {_GRASP_FEEDBACK}, got {grasp_feedback!r}")
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if len(fatacs) != (2 if mode == "per_manipulator" else 1):
+            raise ValueError(f"mode {mode!r} takes {2 if mode == 'per_manipulator' else 1} FATAC(s), "
+                             f"got {len(fatacs)}")
+        if mode == "combined" and grasp_feedback == "per_arm":
+            raise ValueError("the combined FATAC needs a fused midpoint: grasp_feedback 'ls' or 'chord'")
+        self.mode = mode
         self.params = params
         self.fatacs = tuple(fatacs)
         self.bank = FatacBank(self.fatacs)
@@ -234,6 +263,7 @@ class CooperativeController:
         self._gdr = [[0.0] * 3 for _ in range(2)]
         self._gda = [[0.0] * 3 for _ in range(2)]
         self._w = [0.0] * 6
+        self._mid, self._mid_rate = [[0.0] * 3], [[0.0] * 3]  # the combined FATAC's inputs
 
     # numpy copies of the float state, for telemetry, analysis and tests
     grasp = property(lambda self: np.array(self._g), doc="the grasp poses the FATACs saw (2, 3)")
@@ -310,10 +340,17 @@ class CooperativeController:
                 g, gd = self._g[i], self._gr[i]
                 g[0], g[1], g[2] = x + sign * h * c, y + sign * h * s, th + self._off[i]
                 gd[0], gd[1], gd[2] = _mat_vec(r[i], xd0, xd1, xd2)
-        self.bank.step(t, self._g, self._gr, self._gd, self._gdr, self._gda, dt, adapt=adapt)
-        u = self.bank.u_rows
         w = self._w
-        w[0:3], w[3:6] = u[0], u[1]
+        if self.mode == "combined":
+            m0, mr0 = self._mid[0], self._mid_rate[0]
+            m0[0], m0[1], m0[2] = x, y, th
+            mr0[0], mr0[1], mr0[2] = xd0, xd1, xd2
+            u = self.bank.step(t, self._mid, self._mid_rate, [x_des], [xd_des], [xdd_des], dt, adapt=adapt)[0]
+            w[:] = _min_norm_wrenches(th, self._h, u[0], u[1], u[2])
+        else:
+            self.bank.step(t, self._g, self._gr, self._gd, self._gdr, self._gda, dt, adapt=adapt)
+            u = self.bank.u_rows
+            w[0:3], w[3:6] = u[0], u[1]
         if self.vfc is not None:
             f = self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc).tolist()
             for k in range(6):
@@ -340,7 +377,7 @@ class CooperativeController:
     def _project_internal_free(self, theta: float) -> None:
         """w <- R (R^T R)^-1 R^T w, R = [R_1; R_2] (6 x 3): keep the generalized force
         U = R^T w, drop the internal (squeezing) part."""
-        r = np.vstack([np.array(m).reshape(3, 3) for m in _grasp_map(theta, self._h)])
-        w = np.array(self._w)
-        w = r @ np.linalg.solve(r.T @ r, r.T @ w)
-        self._w[:] = w.tolist()
+        w = self._w
+        r1, r2 = _grasp_map(theta, self._h)
+        u = [a + b for a, b in zip(_mat_vec_t(r1, w[0], w[1], w[2]), _mat_vec_t(r2, w[3], w[4], w[5]))]
+        w[:] = _min_norm_wrenches(theta, self._h, *u)
