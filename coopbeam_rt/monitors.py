@@ -38,8 +38,9 @@ class Monitors:
         self._unchanged = [False] * 6
 
     def sensors(self, frame) -> str | None:
-        # count_nonzero: a fraction of .any()'s reduction overhead on these tiny arrays
-        if frame.strain_saturated or np.count_nonzero(frame.hall_fault) or np.count_nonzero(frame.limits):
+        # the HAL's one-bit summary of the Hall diagnostic zones, the limits and the strain rail
+        # (hal.frame.SensorFrame.any_fault, set on every read); the details only on a fault
+        if frame.any_fault:
             return self._sensor_flag_reason(frame)
         ql = frame.q.tolist()
         q = ql[0] + ql[1]
