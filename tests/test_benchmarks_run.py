@@ -1,0 +1,45 @@
+"""The benchmark scripts run and print the JSON they document (a broken benchmark is found in
+CI, not on the day someone needs its numbers). Structure only: no timing is asserted."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _run(script: str, *args: str, timeout: float = 120) -> dict:
+    p = subprocess.run([sys.executable, str(BENCH / script), *args, "--json"], capture_output=True,
+                       text=True, timeout=timeout, cwd=BENCH.parent)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout)
+
+
+def test_bench_daemon_compute_reports_in_loop_and_replayed_compute():
+    d = _run("bench_daemon.py", "compute", "--seconds", "0.3")
+    assert d["final_state"] == "STOPPED" and not d["faults"]
+    assert d["compute"]["n"] == d["ticks"] == d["compute_replayed"]["n"]  # every tick replayed
+    assert 0 < d["compute_replayed"]["p50_us"] and 0 < d["compute"]["p50_us"]
+
+
+def test_bench_daemon_lateness_on_the_wall_clock():
+    d = _run("bench_daemon.py", "lateness", "--seconds", "0.3", "--rate", "500", "--telemetry", "off")
+    assert d["final_state"] == "STOPPED"
+    assert d["lateness"]["n"] > 0 and "emulator" in d and d["rate_hz"] == 500.0
+
+
+def test_bench_platform_counts_gaps():
+    d = _run("bench_platform.py", "--seconds", "0.2")
+    assert d["samples"] > 1000 and d["gap_max_us"] > 0
+    assert d["gaps_over_20us"] >= d["gaps_over_50us"] >= d["gaps_over_250us"] >= 0
+
+
+@pytest.mark.parametrize("script,args", [("bench_control.py", ("--steps", "50")),
+                                         ("bench_rig.py", ("--seconds", "0.05"))])
+def test_other_benchmarks_print_json(script, args):
+    assert isinstance(_run(script, *args), dict)
