@@ -38,6 +38,32 @@ class ArmState:
     qd: np.ndarray
 
 
+def add_arm_terms(acc: list[float], b00: float, b10: float, b01: float, b11: float, b02: float,
+                  b12: float, d00: float, d01: float, d02: float, d11: float, d12: float, d22: float,
+                  hb0: float, hb1: float, hb2: float) -> None:
+    """One arm's share of eq. (15) in the midpoint coordinates, in place: acc[0:6] (M_cr's
+    m00 m01 m02 m11 m12 m22) += B^T D B and acc[6:9] += B^T hb, with B = d phi / dX =
+    [[b00 b01 b02], [b10 b11 b12], [0 0 1]] (the arm's absolute link rates per midpoint rate), D
+    its symmetric inertia in link angles and hb its generalized force there. Shared by this
+    model and the emulator's plant (sim_rig/plant/chain.py): one congruence, written once."""
+    t00 = d00 * b00 + d01 * b10
+    t10 = d01 * b00 + d11 * b10
+    t01 = d00 * b01 + d01 * b11
+    t11 = d01 * b01 + d11 * b11
+    t02 = d00 * b02 + d01 * b12 + d02
+    t12 = d01 * b02 + d11 * b12 + d12
+    t22 = d02 * b02 + d12 * b12 + d22
+    acc[0] += b00 * t00 + b10 * t10
+    acc[1] += b00 * t01 + b10 * t11
+    acc[2] += b00 * t02 + b10 * t12
+    acc[3] += b01 * t01 + b11 * t11
+    acc[4] += b01 * t02 + b11 * t12
+    acc[5] += b02 * t02 + b12 * t12 + t22
+    acc[6] += b00 * hb0 + b10 * hb1
+    acc[7] += b01 * hb0 + b11 * hb1
+    acc[8] += b02 * hb0 + b12 * hb1 + hb2
+
+
 class SlowSubsystem:
     """Evaluates eqs. (14)-(16) for one set of parameters (true for a plant, nominal for CTC)."""
 
@@ -132,10 +158,9 @@ class SlowSubsystem:
         hl = 0.5 * self.beam_length
         cth, sth = math.cos(th), math.sin(th)
         g = self._g
-        m00 = m11 = self._mb
-        m22 = self._jb
-        m01 = m02 = m12 = 0.0
-        h0, h1, h2 = 0.0, self._mb * g, 0.0
+        # M_cr (m00 m01 m02 m11 m12 m22) and C_cr X' + G_cr (h0 h1 h2): the rigid beam's own
+        # terms, then each arm's (add_arm_terms)
+        acc = [self._mb, 0.0, 0.0, self._mb, 0.0, self._jb, 0.0, self._mb * g, 0.0]
         for i in (0, 1):
             sign = -1.0 if i == 0 else 1.0
             l1, l2, l3 = self._l[i]
@@ -180,26 +205,8 @@ class SlowSubsystem:
             hb0 = d00 * beta1 + d01 * beta2 + mu0[1] * s12 * ww2 + mu0[2] * s13 * ww3 + g * nu0 * c1
             hb1 = d01 * beta1 + d11 * beta2 - mu0[1] * s12 * ww1 + mu1[2] * s23 * ww3 + g * nu1 * c2
             hb2 = d02 * beta1 + d12 * beta2 - mu0[2] * s13 * ww1 - mu1[2] * s23 * ww2 + g * nu2 * c3
-            # M += B^T D B, h += B^T hb (B has zeros at b20, b21 and b22 = 1)
-            t00 = d00 * b00 + d01 * b10
-            t10 = d01 * b00 + d11 * b10
-            t20 = d02 * b00 + d12 * b10
-            t01 = d00 * b01 + d01 * b11
-            t11 = d01 * b01 + d11 * b11
-            t21 = d02 * b01 + d12 * b11
-            t02 = d00 * b02 + d01 * b12 + d02
-            t12 = d01 * b02 + d11 * b12 + d12
-            t22 = d02 * b02 + d12 * b12 + d22
-            m00 += b00 * t00 + b10 * t10
-            m01 += b00 * t01 + b10 * t11
-            m02 += b00 * t02 + b10 * t12
-            m11 += b01 * t01 + b11 * t11
-            m12 += b01 * t02 + b11 * t12
-            m22 += b02 * t02 + b12 * t12 + t22
-            h0 += b00 * hb0 + b10 * hb1
-            h1 += b01 * hb0 + b11 * hb1
-            h2 += b02 * hb0 + b12 * hb1 + hb2
-        return m00, m01, m02, m11, m12, m22, h0, h1, h2
+            add_arm_terms(acc, b00, b10, b01, b11, b02, b12, d00, d01, d02, d11, d12, d22, hb0, hb1, hb2)
+        return tuple(acc)
 
     def _ik(self, i: int, wx: float, wy: float, gphi: float) -> tuple[float, float, float]:
         """Absolute link angles of arm i for a grasp at (wx, wy) from its base, angle gphi."""

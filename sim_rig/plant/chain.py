@@ -24,6 +24,7 @@ import numpy as np
 from coopbeam_rt.model import kinematics
 from coopbeam_rt.model.arm_dynamics import ArmDynamics
 from coopbeam_rt.model.params import SystemParams
+from coopbeam_rt.model.slow_subsystem import add_arm_terms
 
 __all__ = ["ClosedChain", "task_forces"]
 
@@ -91,10 +92,7 @@ class ClosedChain:
         hl = self._hl
         cth, sth = math.cos(th), math.sin(th)
         mb = self._mb
-        m00 = m11 = mb
-        m01 = m02 = m12 = 0.0
-        m22 = self._jb
-        h0, h1, h2 = 0.0, mb * self._g, 0.0
+        acc = [mb, 0.0, 0.0, mb, 0.0, self._jb, 0.0, mb * self._g, 0.0]  # M_cr, G_cr: the beam's own
         g = self._g
         A = []
         cache = []
@@ -135,30 +133,15 @@ class ClosedChain:
             e12 = mu[5] * (s2 * c3 - c2 * s3)
             nu = self._nu[i]
             gb0, gb1, gb2 = g * nu[0] * c1, g * nu[1] * c2, g * nu[2] * c3
-            # D B (columns), then M += B^T D B, G += B^T gb
-            t00 = d00 * b00 + d01 * b10
-            t10 = d01 * b00 + d11 * b10
-            t01 = d00 * b01 + d01 * b11
-            t11 = d01 * b01 + d11 * b11
-            t02 = d00 * b02 + d01 * b12 + d02
-            t12 = d01 * b02 + d11 * b12 + d12
-            t22 = d02 * b02 + d12 * b12 + d22
-            m00 += b00 * t00 + b10 * t10
-            m01 += b00 * t01 + b10 * t11
-            m02 += b00 * t02 + b10 * t12
-            m11 += b01 * t01 + b11 * t11
-            m12 += b01 * t02 + b11 * t12
-            m22 += b02 * t02 + b12 * t12 + t22
-            h0 += b00 * gb0 + b10 * gb1
-            h1 += b01 * gb0 + b11 * gb1
-            h2 += b02 * gb0 + b12 * gb1 + gb2
+            # M += B^T D B, G += B^T gb (the slow subsystem's congruence)
+            add_arm_terms(acc, b00, b10, b01, b11, b02, b12, d00, d01, d02, d11, d12, d22, gb0, gb1, gb2)
             # dq/dX: q1 = phi1, q2 = phi2 - phi1, q3 = phi3 - phi2
             A += (b00, b01, b02, b10 - b00, b11 - b01, b12 - b02, -b10, -b11, 1.0 - b12)
             cache.append((b00, b10, b01, b11, b02, b12, -sign * hl, cth, sth, inv,
                           l1c1, l1s1, l2c2, l2s2, l3 * c3, l3 * s3,
                           d00, d01, d02, d11, d12, e01, e02, e12))
         self._cache = cache
-        return m00, m01, m02, m11, m12, m22, h0, h1, h2, A
+        return (*acc, A)
 
     def coriolis(self, vx: float, vy: float, vth: float) -> tuple[float, float, float]:
         """C_cr(X, X') X' at the X of the last :meth:`configure` call."""
