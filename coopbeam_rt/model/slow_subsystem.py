@@ -30,6 +30,7 @@ import numpy as np
 from coopbeam_rt.model import beam_rigid, kinematics
 from coopbeam_rt.model.arm_dynamics import S, ArmDynamics
 from coopbeam_rt.model.params import SystemParams
+from coopbeam_rt.model.sym3 import sym3_inverse
 
 
 @dataclass(frozen=True)
@@ -136,17 +137,9 @@ class SlowSubsystem:
         """Eq. (14) solved for X'' on plain floats (the simulator's inner loop)."""
         m00, m01, m02, m11, m12, m22, h0, h1, h2 = self.terms(x0, y0, th, vx, vy, vth)
         r0, r1, r2 = u0 - h0, u1 - h1, u2 - h2
-        # symmetric 3x3 solve by the adjugate (M_cr is SPD, so det > 0)
-        c00 = m11 * m22 - m12 * m12
-        c01 = m02 * m12 - m01 * m22
-        c02 = m01 * m12 - m02 * m11
-        c11 = m00 * m22 - m02 * m02
-        c12 = m01 * m02 - m00 * m12
-        c22 = m00 * m11 - m01 * m01
-        inv_det = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
-        return ((c00 * r0 + c01 * r1 + c02 * r2) * inv_det,
-                (c01 * r0 + c11 * r1 + c12 * r2) * inv_det,
-                (c02 * r0 + c12 * r1 + c22 * r2) * inv_det)
+        i00, i01, i02, i11, i12, i22 = sym3_inverse(m00, m01, m02, m11, m12, m22)  # M_cr is SPD
+        return (i00 * r0 + i01 * r1 + i02 * r2, i01 * r0 + i11 * r1 + i12 * r2,
+                i02 * r0 + i12 * r1 + i22 * r2)
 
     def terms(self, x0: float, y0: float, th: float, vx: float, vy: float, vth: float):
         """The six distinct entries of M_cr and the three of C_cr X' + G_cr, as floats.

@@ -35,6 +35,7 @@ import numpy as np
 from coopbeam_rt.model import kinematics
 from coopbeam_rt.model.beam_modes import BeamModes
 from coopbeam_rt.model.params import SystemParams
+from coopbeam_rt.model.sym3 import sym3_inverse
 from sim_rig.actuators.gearbox import BacklashParams, GearBank, backlash_torque
 from sim_rig.actuators.motor import MotorBank, MotorParams, motors_from_armature
 from sim_rig.plant.chain import ClosedChain, unwrap_to
@@ -546,13 +547,7 @@ class Plant:
                         rc0 += hc * a_0
                         rc1 += hc * a_1
                         rc2 += hc * a_2
-                    c00 = k11 * k22 - k12 * k12
-                    c01 = k02 * k12 - k01 * k22
-                    c02 = k01 * k12 - k02 * k11
-                    c11 = k00 * k22 - k02 * k02
-                    c12 = k01 * k02 - k00 * k12
-                    c22 = k00 * k11 - k01 * k01
-                    idet = 1.0 / (k00 * c00 + k01 * c01 + k02 * c02)
+                    c00, c01, c02, c11, c12, c22 = sym3_inverse(k00, k01, k02, k11, k12, k22)
             if not lock:
                 # velocity-dependent terms at the current midpoint-velocity estimate, solve
                 f0, f1, f2 = chain.coriolis(vxm, vym, vtm)
@@ -572,9 +567,9 @@ class Plant:
                     r0 -= bx[n] * rd
                     r1 -= by[n] * rd
                     r2 -= gl[n] * rd
-                vbx = (c00 * r0 + c01 * r1 + c02 * r2) * idet
-                vby = (c01 * r0 + c11 * r1 + c12 * r2) * idet
-                vbt = (c02 * r0 + c12 * r1 + c22 * r2) * idet
+                vbx = c00 * r0 + c01 * r1 + c02 * r2  # c..: the inverse's upper triangle
+                vby = c01 * r0 + c11 * r1 + c12 * r2
+                vbt = c02 * r0 + c12 * r1 + c22 * r2
             if final:
                 for j in range(6):
                     j3 = 3 * j
