@@ -250,9 +250,11 @@ INVALID_FAULTS: list[tuple[str, list[Any], list[str]]] = [
 ]
 
 
-@pytest.mark.parametrize("mutate, expected", [(m, e) for _, m, e in INVALID_MAPS],
-                         ids=[n for n, _, _ in INVALID_MAPS])
-def test_invalid_channel_map_is_rejected_with_its_message(
+@pytest.mark.parametrize(
+    "mutate, expected",
+    [(m, e) for _, m, e in INVALID_MAPS] + [(m, e) for _, m, e in INVALID_CALIBRATION],
+    ids=[f"map: {n}" for n, _, _ in INVALID_MAPS] + [f"calibration: {n}" for n, _, _ in INVALID_CALIBRATION])
+def test_invalid_channel_map_or_calibration_is_rejected_with_its_message(
     tmp_path: Path, mutate: Callable[[dict[str, Any]], None], expected: list[str]
 ) -> None:
     data = base()
@@ -266,16 +268,6 @@ def test_there_are_at_least_15_invalid_channel_maps() -> None:
     assert len(INVALID_MAPS) >= 15
 
 
-@pytest.mark.parametrize("mutate, expected", [(m, e) for _, m, e in INVALID_CALIBRATION],
-                         ids=[n for n, _, _ in INVALID_CALIBRATION])
-def test_invalid_calibration_is_rejected(
-    tmp_path: Path, mutate: Callable[[dict[str, Any]], None], expected: list[str]
-) -> None:
-    data = base()
-    mutate(data)
-    errors = errors_of(tmp_path, data)
-    for fragment in expected:
-        assert any(fragment in e for e in errors), f"{fragment!r} not in {errors}"
 
 
 @pytest.mark.parametrize("faults, expected", [(f, e) for _, f, e in INVALID_FAULTS],

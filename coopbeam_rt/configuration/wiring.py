@@ -173,30 +173,28 @@ def _ao_pin(value: Any) -> str:
     return p
 
 
-def _pfi_in(value: Any) -> str:
+def _pfi(value: Any, output: bool) -> str:
+    """A PFI line of the wanted direction (the USB-6211's PFI0..3 are input-only, 4..7 output-only)."""
     p = canonical_pin(value)
-    if p in PFI_OUTPUTS:
+    want, other = (PFI_OUTPUTS, PFI_INPUTS) if output else (PFI_INPUTS, PFI_OUTPUTS)
+    kind, want_s, other_s = ("output", "PFI4..PFI7", "PFI0..PFI3") if output else ("input", "PFI0..PFI3", "PFI4..PFI7")
+    if p in other:
         raise PydanticCustomError(
             "cfg_pin",
-            f"{p} is output-only on the USB-6211 (PFI4..PFI7); expected an input line "
-            "PFI0..PFI3",
+            f"{p} is {'input' if output else 'output'}-only on the USB-6211 ({other_s}); expected an {kind} "
+            f"line {want_s}",
         )
-    if p not in PFI_INPUTS:
-        raise PydanticCustomError("cfg_pin", "expected a digital input line PFI0..PFI3")
+    if p not in want:
+        raise PydanticCustomError("cfg_pin", f"expected a digital {kind} line {want_s}")
     return p
+
+
+def _pfi_in(value: Any) -> str:
+    return _pfi(value, output=False)
 
 
 def _pfi_out(value: Any) -> str:
-    p = canonical_pin(value)
-    if p in PFI_INPUTS:
-        raise PydanticCustomError(
-            "cfg_pin",
-            f"{p} is input-only on the USB-6211 (PFI0..PFI3); expected an output line "
-            "PFI4..PFI7",
-        )
-    if p not in PFI_OUTPUTS:
-        raise PydanticCustomError("cfg_pin", "expected a digital output line PFI4..PFI7")
-    return p
+    return _pfi(value, output=True)
 
 
 def _counter(value: Any) -> str:
