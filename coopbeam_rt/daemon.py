@@ -39,7 +39,7 @@ from hal.base import HalError
 from hal.frame import Command
 
 log = logging.getLogger("coopbeam_rt.daemon")
-_ZERO3 = np.zeros(3)  # X_d' = X_d'' = 0 while STOPPING (read only)
+_ZERO3 = (0.0, 0.0, 0.0)  # X_d' = X_d'' = 0 while STOPPING
 
 
 @dataclass
@@ -82,22 +82,23 @@ def make_trajectory(cfg: RigConfig, kind: str, start: np.ndarray, approach_s: fl
 
 
 @dataclass(frozen=True)
-class _Approach:
+class _Approach(traj._Sampled):
+    """A quintic from the measured start pose to the inner trajectory's start (at rest), then
+    the inner trajectory shifted by ``duration``."""
+
     inner: traj.Trajectory
     start: tuple[float, float, float]
     duration: float
 
-    def sample(self, t: float):
+    def sample_rows(self, t: float) -> traj.Rows:
         if t >= self.duration:
-            return self.inner.sample(t - self.duration)
-        goal = np.asarray(self.inner.sample(0.0)[0])
-        x0 = np.asarray(self.start)
-        u = max(t, 0.0) / self.duration
-        b = u**3 * (10 - 15 * u + 6 * u * u)
-        bd = 30 * u * u * (1 - u) ** 2 / self.duration
-        bdd = 60 * u * (1 - u) * (1 - 2 * u) / self.duration**2
-        d = goal - x0
-        return x0 + b * d, bd * d, bdd * d
+            return self.inner.sample_rows(t - self.duration)
+        goal = self.inner.sample_rows(0.0)[0]
+        x0 = self.start
+        b, bd, bdd = traj.quintic(t / self.duration, self.duration)
+        d = [goal[k] - x0[k] for k in range(3)]
+        return (tuple(x0[k] + b * d[k] for k in range(3)), tuple(bd * v for v in d),
+                tuple(bdd * v for v in d))
 
 
 class Daemon:
@@ -127,7 +128,7 @@ class Daemon:
         self.rig = None
         self.hal = self._open_hal()
         self._stop_requested: Optional[str] = None
-        self._x_des = np.zeros(3)  # this tick's X_d (telemetry, metrics)
+        self._x_des = (0.0, 0.0, 0.0)  # this tick's X_d (telemetry, metrics)
         self._ramp_t0: Optional[float] = None  # start of the STOPPING ramp
         self.run_dir = new_run_dir(opts.out_dir)
         # the summary's RMSE and deflection as running sums: constant memory however long the
@@ -210,12 +211,12 @@ class Daemon:
         row, v, i = self.ring.row, self._tv, self._ti
         row[i["t"]] = t
         v["mid_des"][...] = x_des
-        v["mid_act"][...] = self.estimator.midpoint
-        np.subtract(self.estimator.midpoint, x_des, out=v["err"])
+        v["mid_act"][...] = self.estimator.midpoint_rows
+        np.subtract(v["mid_act"], x_des, out=v["err"])
         v["q"][...] = frame.q
-        v["tau"][...] = self.controller.tau
+        v["tau"][...] = self.controller.tau_rows
         v["duty"][...] = self.cmd.duty
-        v["vfc_force"][...] = self.controller.f_vfc
+        v["vfc_force"][...] = self.controller.f_vfc_rows
         v["weight_norm"][...] = self.controller.weight_norms
         si = self.hal._strain
         row[i["strain_v"]] = frame.raw_ai[si[0]][si[1]] if si else 0.0
@@ -346,7 +347,7 @@ class Daemon:
             x_des = self._x_des
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
-            metrics.add(t, x_des, est.midpoint, frame.deflection,
+            metrics.add(t, x_des, est.midpoint_rows, frame.deflection,
                         plant.midpoint() if plant is not None else None)
             if latch.state is State.STOPPED:
                 break
@@ -364,28 +365,29 @@ class Daemon:
         latch, est, ctl, dt = self.latch, self.estimator, self.controller, self.dt
         if frame.estop:
             return "e-stop pressed", True
-        reason = self.monitors.sensors(frame)
+        ql = frame.q.tolist()
+        reason = self.monitors.sensors(frame, ql)
         if reason:
             return reason, False
-        est.update(frame.q, frame.deflection)
+        est.update_rows(ql, frame.deflection)
         if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
             latch.stop(self._stop_requested or "trajectory complete")
             self.notifier.stopping(status=f"STOPPING: {latch.reason}")
             self._event(f"RUNNING -> STOPPING: {latch.reason}")
-        x_des, xd_des, xdd_des = self.trajectory.sample(min(t, duration))
+        x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t, duration))
         self._x_des = x_des
         if latch.state is State.STOPPING:
             self._ramp_t0 = t if self._ramp_t0 is None else self._ramp_t0
             xd_des = xdd_des = _ZERO3
-        tau = ctl.step(t, frame.q, est.joint_rates, x_des, xd_des, xdd_des, est.midpoint[2], est.vdot, dt,
-                       prefused=self._prefused)
-        duty = self.cmd.duty
-        self.drive.duty_rows(ctl.tau_rows, ctl.qd_des_rows, out=duty)  # back-EMF fed forward on the reference
+        tau = ctl.update(t, frame.q, None if self._prefused else est.joint_rates, x_des, xd_des, xdd_des,
+                         est.fusion.x[2], est.vdot, dt, prefused=self._prefused)
+        duty = self.drive.duty_rows(tau, ctl.qd_des_rows)  # back-EMF fed forward on the reference
         if self._ramp_t0 is not None:
             k = max(0.0, 1.0 - (t - self._ramp_t0) / self.opts.ramp_s)
-            duty *= k
+            duty = [[k * v for v in row] for row in duty]
             if k == 0.0:
                 latch.stopped()
+        self.cmd.duty[...] = duty
         reason = self.monitors.control(tau, duty, ctl.weight_norms) or self.monitors.stuck(duty)
         return None if reason is None else (reason, False)
 

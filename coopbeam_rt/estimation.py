@@ -51,22 +51,27 @@ class RateFilter:
         self.b0 = k * k * norm
         self.a1 = 2.0 * (k * k - 1.0) * norm
         self.a2 = (1.0 - math.sqrt(2.0) * k + k * k) * norm
-        self.rate = np.zeros(shape)
+        self.shape = tuple(shape)
         n = int(np.prod(shape)) if shape != () else 1
         self._out_l = [0.0] * n  # the filter runs on plain floats (6 values: faster than numpy)
         self._x1l, self._x2l, self._y1l, self._y2l = ([0.0] * n for _ in range(4))
         self._prev_l = [0.0] * n
         self.primed = False
 
+    @property
+    def rate(self) -> np.ndarray:
+        """The last rates as an array of the filter's shape (a copy; the loop reads the list
+        ``update_list`` returns)."""
+        return np.array(self._out_l).reshape(self.shape)
+
     def update(self, y: np.ndarray) -> np.ndarray:
-        """Feed the next sample; returns ``self.rate`` (updated in place)."""
+        """Feed the next sample; returns the rates as an array (``rate``)."""
         self.update_list(np.asarray(y, dtype=float).ravel().tolist())
         return self.rate
 
     def update_list(self, yl: list[float]) -> list[float]:
         """Feed the next sample as a flat list of floats (the loop's path: no numpy per
-        element); returns the rates as a list (the filter's own buffer: copy to keep), and
-        updates ``self.rate``."""
+        element); returns the rates as a list (the filter's own buffer: copy to keep)."""
         if not self.primed:
             self._prev_l = list(yl)
             self.primed = True
@@ -90,15 +95,10 @@ class RateFilter:
                 y1[k] = o
                 out[k] = o
         self._prev_l = yl[:]
-        if self.rate.ndim == 0:
-            self.rate[...] = out[0]
-        else:
-            self.rate.flat[:] = out
         return out
 
     def reset(self) -> None:
         self.primed = False
-        self.rate[...] = 0.0
         for buf in (self._out_l, self._x1l, self._x2l, self._y1l, self._y2l):
             buf[:] = [0.0] * len(buf)
 
@@ -115,20 +115,35 @@ class Estimator:
         self.qd = RateFilter((2, 3), dt, joint_cutoff_hz, joint_filter_order)
         self.vib = RateFilter((), dt, vibration_cutoff_hz)
         self.fusion = MidpointFusion(params, fusion)
-        self.midpoint = np.zeros(3)
-        self.midpoint_rate = np.zeros(3)
         self.vdot = 0.0
 
     def update(self, q: np.ndarray, deflection: float) -> None:
-        ql = np.asarray(q, dtype=float).tolist()
+        """Feed one tick's joint angles ((2, 3), rad) and calibrated deflection (m)."""
+        self.update_rows(np.asarray(q, dtype=float).tolist(), float(deflection))
+
+    def update_rows(self, ql: list[list[float]], deflection: float) -> None:
+        """:meth:`update` with the angles as nested lists of floats (the loop's path)."""
         r = self.qd.update_list(ql[0] + ql[1])
         fu = self.fusion
         fu.arms[0].update(*ql[0])
         fu.arms[1].update(*ql[1])
         fu.update(ql, [r[0:3], r[3:6]], kinematics_done=True)
-        self.midpoint[...] = fu.x
-        self.midpoint_rate[...] = fu.xd
-        self.vdot = self.vib.update_list([float(deflection)])[0]
+        self.vdot = self.vib.update_list([deflection])[0]
+
+    @property
+    def midpoint_rows(self) -> list[float]:
+        """The fused midpoint pose (x, y, theta) as the fusion's own list (live: copy to keep)."""
+        return self.fusion.x
+
+    @property
+    def midpoint(self) -> np.ndarray:
+        """The fused midpoint pose (x, y, theta), m, m, rad (a copy)."""
+        return np.array(self.fusion.x)
+
+    @property
+    def midpoint_rate(self) -> np.ndarray:
+        """Its rate, m/s, m/s, rad/s (a copy)."""
+        return np.array(self.fusion.xd)
 
     @property
     def grasps(self) -> np.ndarray:

@@ -37,12 +37,13 @@ class Monitors:
         self._still = [0] * 6
         self._unchanged = [False] * 6
 
-    def sensors(self, frame) -> str | None:
+    def sensors(self, frame, q_rows: list | None = None) -> str | None:
+        """The frame's checks. ``q_rows``: ``frame.q.tolist()`` if the caller has it already."""
         # the HAL's one-bit summary of the Hall diagnostic zones, the limits and the strain rail
         # (hal.frame.SensorFrame.any_fault, set on every read); the details only on a fault
         if frame.any_fault:
             return self._sensor_flag_reason(frame)
-        ql = frame.q.tolist()
+        ql = frame.q.tolist() if q_rows is None else q_rows
         q = ql[0] + ql[1]
         if not math.isfinite(sum(q) + frame.deflection) and not (
                 all(map(math.isfinite, q)) and math.isfinite(frame.deflection)):
@@ -68,11 +69,11 @@ class Monitors:
             return f"limit {'min' if e == 0 else 'max'} of arm {i + 1} joint {j + 1} tripped"
         return "strain amplifier saturated (deflection over range)"
 
-    def stuck(self, duty: np.ndarray) -> str | None:
+    def stuck(self, duty: list) -> str | None:
         """A joint driven hard whose reading has not changed by even one ADC code for
-        ``stuck_ticks``: a healthy sensor's noise alone moves it every few ticks."""
-        dl = duty.tolist()
-        d = dl[0] + dl[1]
+        ``stuck_ticks``: a healthy sensor's noise alone moves it every few ticks. ``duty``: per
+        arm 3 floats."""
+        d = duty[0] + duty[1]
         still, unchanged, hard = self._still, self._unchanged, self.stuck_duty
         for k in range(6):
             still[k] = still[k] + 1 if (unchanged[k] and abs(d[k]) >= hard) else 0
@@ -81,8 +82,8 @@ class Monitors:
                         f"{self.stuck_ticks} ticks while driven")
         return None
 
-    def control(self, tau: np.ndarray, duty: np.ndarray, weight_norms) -> str | None:
-        tl, dl = tau.tolist(), duty.tolist()
+    def control(self, tl: list, dl: list, weight_norms) -> str | None:
+        """NaN/inf in the torques or duties (per arm 3 floats each), a weight norm over its bound."""
         # a sum is finite when every term is (bar an overflow, which is checked term by term)
         if not math.isfinite(sum(tl[0]) + sum(tl[1]) + sum(dl[0]) + sum(dl[1])):
             if not all(math.isfinite(v) for row in tl + dl for v in row):

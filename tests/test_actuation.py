@@ -17,22 +17,22 @@ def test_duty_rows_equals_duty_including_saturation():
     tau = rng.normal(size=(2, 3)) * 15.0  # some beyond the stall torque: saturated
     speed = rng.normal(size=(2, 3)) * 2.0
     ref = DRIVE.duty(tau, speed)
-    out = DRIVE.duty_rows(tau.tolist(), speed.tolist(), out=np.empty((2, 3)))
+    out = np.array(DRIVE.duty_rows(tau.tolist(), speed.tolist()))
     np.testing.assert_allclose(out, ref, rtol=1e-14, atol=0)
     assert np.any(np.abs(ref) == 0.95) and np.any(np.abs(ref) < 0.95)
 
 
 def test_duty_sign_and_back_emf_feed_forward():
     zero = [[0.0] * 3] * 2
-    d = DRIVE.duty_rows([[1.0, 0.0, 0.0], [0.0] * 3], zero, out=np.empty((2, 3)))
+    d = np.array(DRIVE.duty_rows([[1.0, 0.0, 0.0], [0.0] * 3], zero))
     assert d[0, 0] > 0 and d[0, 1] == 0.0
     assert math.isclose(d[0, 0], 1.0 / DRIVE.stall_torque, rel_tol=1e-12)
-    v = DRIVE.duty_rows(zero, [[0.0, 1.0, 0.0], [0.0] * 3], out=np.empty((2, 3)))
+    v = np.array(DRIVE.duty_rows(zero, [[0.0, 1.0, 0.0], [0.0] * 3]))
     assert math.isclose(v[0, 1], DRIVE.back_emf_constant * DRIVE.gear_ratio / DRIVE.supply_voltage, rel_tol=1e-12)
 
 
 def test_a_nan_torque_stays_nan_for_the_safety_monitor():
     """Saturation must not turn a NaN into a full-scale duty."""
-    d = DRIVE.duty_rows([[math.nan, 0.0, 0.0], [0.0] * 3], [[0.0] * 3] * 2, out=np.empty((2, 3)))
+    d = np.array(DRIVE.duty_rows([[math.nan, 0.0, 0.0], [0.0] * 3], [[0.0] * 3] * 2))
     assert math.isnan(d[0, 0])
     assert np.isnan(DRIVE.duty(np.array([math.nan]), np.zeros(1))[0])

@@ -4,6 +4,7 @@ first reads it."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -56,15 +57,15 @@ def test_each_fault_ends_safe_with_its_reason(fault, reason):
 
 def test_non_finite_control_value_faults(monkeypatch):
     d = Daemon(RunOptions(RIG, trajectory="hold", duration=0.3, approach_s=0.2))
-    orig = d.controller.step
+    orig = d.controller.update  # the loop's call: torques as rows of floats
 
     def poisoned(*a, **k):
         tau = orig(*a, **k)
         if a[0] >= T_FAULT:
-            tau[0, 1] = np.nan
+            tau = [(tau[0][0], math.nan, tau[0][2]), tau[1]]
         return tau
 
-    monkeypatch.setattr(d.controller, "step", poisoned)
+    monkeypatch.setattr(d.controller, "update", poisoned)
     s = d.run()
     assert s["final_state"] == "FAULT" and any("non-finite" in f for f in s["faults"])
     assert_safe(d)
@@ -91,14 +92,14 @@ def test_overrun_watchdog_stops_the_rig():
 
     d = Daemon(RunOptions(RIG, trajectory="hold", duration=2.0, approach_s=0.2, clock="wall",
                           rate_hz=500, realtime=False, max_consecutive_overruns=5))
-    orig = d.controller.step
+    orig = d.controller.update
 
     def slow(t, *a, **k):
         if t >= 0.1:
             _time.sleep(0.01)
         return orig(t, *a, **k)
 
-    d.controller.step = slow
+    d.controller.update = slow
     s = d.run()
     assert s["final_state"] == "FAULT"
     assert any("watchdog" in f and "overruns" in f for f in s["faults"]), s["faults"]

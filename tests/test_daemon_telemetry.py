@@ -45,7 +45,7 @@ def test_killing_the_telemetry_process_does_not_stop_the_run(tmp_path):
     # longer than the ring (8192 rows = 8.2 s at 1 kHz) so the undrained ring must overflow
     d = Daemon(RunOptions(RIG, trajectory="hold", duration=9.0, approach_s=0.2, telemetry="rrd",
                           out_dir=tmp_path))
-    orig = d.controller.step
+    orig = d.controller.update
     killed = []
 
     def step(t, *a, **k):
@@ -54,7 +54,7 @@ def test_killing_the_telemetry_process_does_not_stop_the_run(tmp_path):
             killed.append(t)
         return orig(t, *a, **k)
 
-    d.controller.step = step
+    d.controller.update = step
     s = d.run()
     assert killed
     assert s["final_state"] == "STOPPED", s["faults"]

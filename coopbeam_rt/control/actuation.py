@@ -48,16 +48,15 @@ class DriveModel:
         out = np.divide(v, self.supply_voltage, out=out)
         return np.clip(out, -self.duty_limit, self.duty_limit, out=out)
 
-    def duty_rows(self, torque: list, speed: list, out: np.ndarray) -> np.ndarray:
-        """:meth:`duty` for the loop: rows of floats (per arm 3 torques, 3 reference speeds)
-        into ``out`` (one numpy assignment instead of five array operations on six values).
-        The same law; tests/test_actuation.py holds the two equal."""
+    def duty_rows(self, torque: list, speed: list) -> list[list[float]]:
+        """:meth:`duty` for the loop: rows of floats in (per arm 3 torques, 3 reference
+        speeds), rows of floats out (no array operations on six values). The same law;
+        tests/test_actuation.py holds the two equal."""
         n = self.gear_ratio
         a = self.resistance / (n * self.torque_constant * self.supply_voltage)
         b = self.back_emf_constant * n / self.supply_voltage
         lim = self.duty_limit
-        out[...] = [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
-        return out
+        return [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
 
     @property
     def back_emf_damping(self) -> float:

@@ -249,13 +249,12 @@ class CooperativeController:
         self._arms = self.fusion.arms
         self._h = 0.5 * float(self.L)
         self._off = tuple(float(v) for v in self.offsets)
-        self.tau = np.zeros((2, 3))
-        self.f_vfc = np.zeros(6)
-        self.midpoint = np.zeros(3)  # the fused midpoint pose (not set in "per_arm" mode)
-        self.midpoint_rate = np.zeros(3)
-        self.qd_des = np.zeros((2, 3))  # joint rates of the desired motion: the drive's speed
-        self.tau_rows: list = [[0.0] * 3, [0.0] * 3]  # ``tau`` and ``qd_des`` as floats, per arm
+        # the loop's outputs as floats (per arm 3 values): joint torques, and the joint rates of
+        # the desired motion (the drive's feed-forward speed); numpy copies below
+        self.tau_rows: list = [[0.0] * 3, [0.0] * 3]
         self.qd_des_rows: list = [[0.0] * 3, [0.0] * 3]
+        self.f_vfc_rows = [0.0] * 6  # the VFC's grasp wrenches [F1x F1y M1 F2x F2y M2]
+        self._midp, self._midp_rate = [0.0] * 3, [0.0] * 3  # the fused midpoint (not in "per_arm")
         # per grasp, 3 floats each: the poses and rates the FATACs saw, and their targets
         self._g = [[0.0] * 3 for _ in range(2)]
         self._gr = [[0.0] * 3 for _ in range(2)]
@@ -272,6 +271,12 @@ class CooperativeController:
     grasp_des_rate = property(lambda self: np.array(self._gdr))
     grasp_des_acc = property(lambda self: np.array(self._gda))
     u = property(lambda self: self.bank.u, doc="the FATACs' grasp wrenches (2, 3), N, N, N m")
+    tau = property(lambda self: np.array(self.tau_rows), doc="the last joint torques (2, 3), N m")
+    qd_des = property(lambda self: np.array(self.qd_des_rows),
+                      doc="the joint rates of the desired motion (2, 3), rad/s")
+    f_vfc = property(lambda self: np.array(self.f_vfc_rows), doc="the VFC's grasp wrenches (6,)")
+    midpoint = property(lambda self: np.array(self._midp), doc="the fused midpoint pose (3,)")
+    midpoint_rate = property(lambda self: np.array(self._midp_rate), doc="its rate (3,)")
 
     @property
     def weight_norms(self) -> list[float]:
@@ -302,11 +307,18 @@ class CooperativeController:
     def step(self, t: float, q: np.ndarray, qd: np.ndarray, x_des: np.ndarray, xd_des: np.ndarray,
              xdd_des: np.ndarray, theta: float, vdot: float, dt: float, adapt: bool = True,
              prefused: bool = False) -> np.ndarray:
-        """Joint torques (2, 3), N m. q, qd: joint angles and rates (2, 3); theta: the beam's
-        measured angle; vdot: the vibration velocity at the gauge (m/s). ``prefused``: this
-        controller's ``fusion`` was already updated with these q, qd this tick (the daemon shares
-        the estimator's, so the kinematics and the least-squares fit run once per tick; q and qd
+        """Joint torques (2, 3), N m. q, qd: joint angles and rates (2, 3); x_des, xd_des,
+        xdd_des: X_d and its derivatives (3 values each); theta: the beam's measured angle;
+        vdot: the vibration velocity at the gauge (m/s). ``prefused``: this controller's
+        ``fusion`` was already updated with these q, qd this tick (the daemon shares the
+        estimator's, so the kinematics and the least-squares fit run once per tick; q and qd
         are then not read)."""
+        self.update(t, q, qd, x_des, xd_des, xdd_des, theta, vdot, dt, adapt, prefused)
+        return self.tau
+
+    def update(self, t: float, q, qd, x_des, xd_des, xdd_des, theta: float, vdot: float, dt: float,
+               adapt: bool = True, prefused: bool = False) -> list:
+        """:meth:`step` for the loop: the torques as ``tau_rows`` (per arm 3 floats), no arrays."""
         r_des = self._targets(x_des, xd_des, xdd_des)
         arms = self._arms
         per_arm = self.grasp_feedback == "per_arm"
@@ -331,8 +343,9 @@ class CooperativeController:
             x, y = fu.x[0], fu.x[1]
             th = _wrap_near(fu.x[2], th_des)
             xd0, xd1, xd2 = fu.xd
-            self.midpoint[...] = (x, y, th)
-            self.midpoint_rate[...] = (xd0, xd1, xd2)
+            m, mr = self._midp, self._midp_rate
+            m[0], m[1], m[2] = x, y, th
+            mr[0], mr[1], mr[2] = xd0, xd1, xd2
             h = self._h
             s, c = math.sin(th), math.cos(th)
             r = _grasp_map(th, h)
@@ -352,7 +365,7 @@ class CooperativeController:
             u = self.bank.u_rows
             w[0:3], w[3:6] = u[0], u[1]
         if self.vfc is not None:
-            f = self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc).tolist()
+            f = self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc_rows)
             for k in range(6):
                 w[k] += f[k]
         vx, vy, vw = float(xd_des[0]), float(xd_des[1]), float(xd_des[2])
@@ -360,7 +373,6 @@ class CooperativeController:
         for i in range(2):
             gv = _mat_vec(r_des[i], vx, vy, vw)
             qd_des.append(_mat_vec(arms[i].jinv, gv[0], gv[1], gv[2]))
-        self.qd_des[...] = qd_des
         self.qd_des_rows = qd_des
         if self.internal_free:
             self._project_internal_free(th_des)
@@ -370,9 +382,8 @@ class CooperativeController:
             w0, w1, w2 = w[3 * i], w[3 * i + 1], w[3 * i + 2]
             tau.append((j[0] * w0 + j[3] * w1 + j[6] * w2, j[1] * w0 + j[4] * w1 + j[7] * w2,
                         j[2] * w0 + j[5] * w1 + j[8] * w2))
-        self.tau[...] = tau
         self.tau_rows = tau
-        return self.tau
+        return tau
 
     def _project_internal_free(self, theta: float) -> None:
         """w <- R (R^T R)^-1 R^T w, R = [R_1; R_2] (6 x 3): keep the generalized force

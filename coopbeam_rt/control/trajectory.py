@@ -20,28 +20,42 @@ from typing import Protocol
 import numpy as np
 
 
+Rows = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+
+
 class Trajectory(Protocol):
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(X_d, X_d', X_d'') at time t."""
         ...
 
+    def sample_rows(self, t: float) -> Rows:
+        """The same as three 3-tuples of floats (the control loop's path: no arrays)."""
+        ...
+
+
+class _Sampled:
+    """``sample`` as arrays of ``sample_rows``: each trajectory writes its formula once, on floats."""
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(X_d, X_d', X_d'') at time t."""
+        x, xd, xdd = self.sample_rows(t)
+        return np.array(x), np.array(xd), np.array(xdd)
+
 
 @dataclass(frozen=True)
-class Sinusoid:
+class Sinusoid(_Sampled):
     center: tuple[float, float]
     amplitude: tuple[float, float]
     omega: float
     theta: float = 0.0
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample_rows(self, t: float) -> Rows:
         s, c = math.sin(self.omega * t), math.cos(self.omega * t)
         ax, ay = self.amplitude
         w = self.omega
-        return (
-            np.array([self.center[0] + ax * s, self.center[1] + ay * c, self.theta]),
-            np.array([ax * w * c, -ay * w * s, 0.0]),
-            np.array([-ax * w * w * s, -ay * w * w * c, 0.0]),
-        )
+        return ((self.center[0] + ax * s, self.center[1] + ay * c, self.theta),
+                (ax * w * c, -ay * w * s, 0.0),
+                (-ax * w * w * s, -ay * w * w * c, 0.0))
 
 
 def circle(center: Sequence[float], radius: float, period: float, theta: float) -> Sinusoid:
@@ -54,30 +68,41 @@ def circle(center: Sequence[float], radius: float, period: float, theta: float) 
     )
 
 
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 @dataclass(frozen=True)
-class Hold:
+class Hold(_Sampled):
     pose: tuple[float, float, float]
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return np.array(self.pose, dtype=float), np.zeros(3), np.zeros(3)
+    def sample_rows(self, t: float) -> Rows:
+        p = self.pose
+        return (float(p[0]), float(p[1]), float(p[2])), _ZERO3, _ZERO3
+
+
+def quintic(u: float, duration: float) -> tuple[float, float, float]:
+    """The blend b(u) = 10u^3 - 15u^4 + 6u^5 at u = t/T (clipped to [0, 1]) and its time
+    derivatives b', b'' (b', b'' = 0 at both ends)."""
+    u = min(max(u, 0.0), 1.0)
+    return (u**3 * (10 - 15 * u + 6 * u * u), 30 * u * u * (1 - u) ** 2 / duration,
+            60 * u * (1 - u) * (1 - 2 * u) / duration**2)
 
 
 @dataclass(frozen=True)
-class Blended:
+class Blended(_Sampled):
     """X_d = X0 + b(t/T)(X_inner - X0), b the quintic 10u^3 - 15u^4 + 6u^5 (b', b'' = 0 at ends)."""
 
     inner: Trajectory
     start: tuple[float, float, float]
     duration: float
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x, xd, xdd = self.inner.sample(t)
+    def sample_rows(self, t: float) -> Rows:
+        x, xd, xdd = self.inner.sample_rows(t)
         if self.duration <= 0 or t >= self.duration:
             return x, xd, xdd
-        u = max(t, 0.0) / self.duration
-        b = u**3 * (10 - 15 * u + 6 * u * u)
-        bd = 30 * u * u * (1 - u) ** 2 / self.duration
-        bdd = 60 * u * (1 - u) * (1 - 2 * u) / self.duration**2
-        d = x - np.asarray(self.start, dtype=float)
-        x0 = np.asarray(self.start, dtype=float)
-        return x0 + b * d, bd * d + b * xd, bdd * d + 2 * bd * xd + b * xdd
+        b, bd, bdd = quintic(t / self.duration, self.duration)
+        x0 = self.start
+        d = [x[k] - x0[k] for k in range(3)]
+        return (tuple(x0[k] + b * d[k] for k in range(3)),
+                tuple(bd * d[k] + b * xd[k] for k in range(3)),
+                tuple(bdd * d[k] + 2 * bd * xd[k] + b * xdd[k] for k in range(3)))
