@@ -10,7 +10,7 @@ config's trajectory on the in-process emulator (the emulator's step runs between
 evicts the caches: the worst case, what the 1 kHz in-process set-up sees), and replaying that
 run's recorded sensor frames with nothing between ticks (``compute_replayed``: what a loop
 whose I/O is a short driver call sees). Both in one process, so their ratio is meaningful on a
-noisy machine.
+noisy machine. The garbage collector is frozen and off, as in the wall-clock loop.
 ``lateness``: wake-up after each absolute deadline on the wall clock, with the telemetry process
 running (an .rrd in a temporary directory): in-process emulator at 1 kHz, or the ni backend over
 gRPC against ``coopbeam-rt emulator serve`` at the HIL rate. Reports p50/p99/p99.9/max,
@@ -20,6 +20,7 @@ overruns, and the real-time set-up that was in force (SCHED_FIFO needs the privi
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import tempfile
 from pathlib import Path
@@ -75,11 +76,20 @@ def main(argv=None) -> int:
                               telemetry="off", out_dir=Path(tmp))
             frames: list = []
             d = Daemon(opts)
-            _record_reads(d, frames)
-            s = d.run()
             replay = Daemon(opts)
-            _replay_reads(replay, frames)
-            s["timing"]["compute_replayed"] = replay.run()["timing"]["compute"]
+            _record_reads(d, frames)
+            # the collector as the wall-clock loop runs it (rt.realtime: frozen, off), so a
+            # collection pause of the lockstep emulator's garbage does not land in a tick
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            try:
+                s = d.run()
+                _replay_reads(replay, frames)
+                s["timing"]["compute_replayed"] = replay.run()["timing"]["compute"]
+            finally:
+                gc.enable()
+                gc.unfreeze()
         else:
             opts = RunOptions(a.config, backend=a.backend, daq=a.daq, trajectory="hold",
                               duration=a.seconds or 300.0, approach_s=0.5, clock="wall",

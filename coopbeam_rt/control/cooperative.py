@@ -288,21 +288,23 @@ class CooperativeController:
         self._targets(x_des, xd_des, xdd_des)
         return [(np.array(self._gd[i]), np.array(self._gdr[i]), np.array(self._gda[i])) for i in range(2)]
 
-    def _targets(self, x_des, xd_des, xdd_des) -> tuple[list[float], list[float]]:
+    def _targets(self, x_des, xd_des, xdd_des) -> None:
+        """The grasp targets g_i,d and their first two derivatives from X_d through the rigid
+        beam (eq. 16): g_i = X + s_i h (cos th, sin th, 0) + (0, 0, offset_i), s_1 = -1, s_2 = +1,
+        so g_i' = R_i X' with R_i = [[1, 0, -s_i h sin], [0, 1, s_i h cos], [0, 0, 1]] and
+        g_i'' = R_i X'' + R_i' X' (R_i' X' = -s_i h w^2 (cos, sin, 0)), written out."""
         x, y, th = float(x_des[0]), float(x_des[1]), float(x_des[2])
         vx, vy, w = float(xd_des[0]), float(xd_des[1]), float(xd_des[2])
         ax, ay, al = float(xdd_des[0]), float(xdd_des[1]), float(xdd_des[2])
         h = self._h
-        s, c = math.sin(th), math.cos(th)
-        r = _grasp_map(th, h)
-        cen = h * w * w  # R_i' X_d' = +-(h w^2 cos, h w^2 sin, 0)
+        hs, hc = h * math.sin(th), h * math.cos(th)
+        cen = w * w
         for i, sign in ((0, -1.0), (1, 1.0)):
             g, gd, gdd = self._gd[i], self._gdr[i], self._gda[i]
-            g[0], g[1], g[2] = x + sign * h * c, y + sign * h * s, th + self._off[i]
-            gd[0], gd[1], gd[2] = _mat_vec(r[i], vx, vy, w)
-            a0, a1, a2 = _mat_vec(r[i], ax, ay, al)
-            gdd[0], gdd[1], gdd[2] = a0 - sign * cen * c, a1 - sign * cen * s, a2
-        return r
+            shs, shc = sign * hs, sign * hc
+            g[0], g[1], g[2] = x + shc, y + shs, th + self._off[i]
+            gd[0], gd[1], gd[2] = vx - shs * w, vy + shc * w, w
+            gdd[0], gdd[1], gdd[2] = ax - shs * al - shc * cen, ay + shc * al - shs * cen, al
 
     def step(self, t: float, q: np.ndarray, qd: np.ndarray, x_des: np.ndarray, xd_des: np.ndarray,
              xdd_des: np.ndarray, theta: float, vdot: float, dt: float, adapt: bool = True,
@@ -319,7 +321,7 @@ class CooperativeController:
     def update(self, t: float, q, qd, x_des, xd_des, xdd_des, theta: float, vdot: float, dt: float,
                adapt: bool = True, prefused: bool = False) -> list:
         """:meth:`step` for the loop: the torques as ``tau_rows`` (per arm 3 floats), no arrays."""
-        r_des = self._targets(x_des, xd_des, xdd_des)
+        self._targets(x_des, xd_des, xdd_des)
         arms = self._arms
         per_arm = self.grasp_feedback == "per_arm"
         if not prefused or per_arm:
@@ -346,13 +348,12 @@ class CooperativeController:
             m, mr = self._midp, self._midp_rate
             m[0], m[1], m[2] = x, y, th
             mr[0], mr[1], mr[2] = xd0, xd1, xd2
-            h = self._h
-            s, c = math.sin(th), math.cos(th)
-            r = _grasp_map(th, h)
-            for i, sign in ((0, -1.0), (1, 1.0)):
+            hs, hc = self._h * math.sin(th), self._h * math.cos(th)
+            for i, sign in ((0, -1.0), (1, 1.0)):  # g_i and g_i' = R_i X' as in _targets
                 g, gd = self._g[i], self._gr[i]
-                g[0], g[1], g[2] = x + sign * h * c, y + sign * h * s, th + self._off[i]
-                gd[0], gd[1], gd[2] = _mat_vec(r[i], xd0, xd1, xd2)
+                shs, shc = sign * hs, sign * hc
+                g[0], g[1], g[2] = x + shc, y + shs, th + self._off[i]
+                gd[0], gd[1], gd[2] = xd0 - shs * xd2, xd1 + shc * xd2, xd2
         w = self._w
         if self.mode == "combined":
             m0, mr0 = self._mid[0], self._mid_rate[0]
@@ -368,12 +369,8 @@ class CooperativeController:
             f = self.vfc.forces(theta, self.beam_mass, vdot, out=self.f_vfc_rows)
             for k in range(6):
                 w[k] += f[k]
-        vx, vy, vw = float(xd_des[0]), float(xd_des[1]), float(xd_des[2])
-        qd_des = []
-        for i in range(2):
-            gv = _mat_vec(r_des[i], vx, vy, vw)
-            qd_des.append(_mat_vec(arms[i].jinv, gv[0], gv[1], gv[2]))
-        self.qd_des_rows = qd_des
+        # the joint rates of the desired motion, J_i^-1 g_i,d' (the drive's feed-forward speed)
+        self.qd_des_rows = [_mat_vec(arms[i].jinv, *self._gdr[i]) for i in range(2)]
         if self.internal_free:
             self._project_internal_free(th_des)
         tau = []
