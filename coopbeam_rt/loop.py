@@ -1,10 +1,23 @@
 """The fixed-rate loop's clocks and its timing statistics.
 
-``WallClock`` keeps absolute deadlines on the monotonic clock (t_k = t_0 + k T, so errors never
+``WallClock`` keeps absolute deadlines on the monotonic clock (d_k = t_0 + k T, so errors never
 accumulate) and sleeps to each; its overrun policy is ros2_control's ``overruns.manage``: "skip"
 drops the missed deadlines and resumes on the next future one, "catch_up" runs the missed ticks
 back to back. ``LockstepClock`` advances a virtual time (and the emulator) by exactly one period
 per tick: deterministic and faster than real time.
+
+Definitions (one sample per ``wait_next``, i.e. per tick that follows, in both policies):
+
+- *deadline* of tick k: d_k = t_0 + k T, where t_0 is ``start()``'s reading of the clock;
+- *overrun*: ``wait_next`` finds the next tick's deadline already past (the tick's work, plus
+  any lateness it started with, ran beyond it). Exactly-on-time is not an overrun;
+- *lateness* of the next tick: if its deadline was met, the wake-up time minus the deadline
+  (>= 0: the sleep's and the spin's jitter); on an overrun, the time the overrun is seen (the
+  end of the late tick's work) minus the missed deadline. That is the same number in both
+  policies, so the histogram's tail holds the worst ticks whatever the policy. After it,
+  "skip" sleeps to the first grid deadline after that moment (recording no second sample for
+  the same tick) and counts the deadlines it dropped in ``TimingStats.skipped``; "catch_up"
+  starts the missed tick at once, so the ticks after it may overrun (and be counted) too.
 
 ``TimingStats`` keeps fixed-bin histograms (no allocation per tick) and answers percentiles, so
 a five-minute run's timing is reported without logging each tick.
@@ -23,6 +36,14 @@ _NBINS = 10_000
 
 
 class Histogram:
+    """Counts in 1 us bins from 0 to 10 ms plus one overflow bin (negative values count in the
+    first): constant memory however many samples, exact n, sum and max.
+
+    ``percentile(p)`` is the upper edge of the bin holding numpy's ``inverted_cdf`` percentile
+    (the ceil(p n / 100)-th smallest sample), capped at the max: never below that sample, at
+    most one bin above it; in the overflow bin, the max itself.
+    """
+
     def __init__(self) -> None:
         self.counts = np.zeros(_NBINS + 1, dtype=np.int64)
         self.n = 0
@@ -40,14 +61,15 @@ class Histogram:
             self.max = x
 
     def percentile(self, p: float) -> float:
-        """Upper edge of the bin holding the p-th percentile (s); exact to 1 us."""
+        """The p-th percentile (s), to one bin (1 us) above; NaN when empty."""
         if self.n == 0:
             return float("nan")
         c = np.cumsum(self.counts)
-        k = int(np.searchsorted(c, p / 100.0 * self.n))
-        return self.max if k >= _NBINS else (k + 1) * _BIN_S
+        k = int(np.searchsorted(c, max(p / 100.0 * self.n, 1.0)))  # rank >= 1: p = 0 is the min
+        return self.max if k >= _NBINS else min((k + 1) * _BIN_S, self.max)
 
     def summary_us(self) -> dict:
+        """``{"n"}`` when empty, else n and mean_us, p50_us, p99_us, p99_9_us, max_us (us)."""
         if self.n == 0:
             return {"n": 0}
         return {"n": self.n, "mean_us": 1e6 * self.sum / self.n, "p50_us": 1e6 * self.percentile(50),
@@ -56,8 +78,14 @@ class Histogram:
 
 
 class TimingStats:
+    """The loop's timing: four histograms and the overrun counters (see the module docstring).
+
+    ``consecutive_overruns`` counts overruns since the last deadline met (0 after one is met;
+    the daemon's watchdog reads it); ``max_consecutive_overruns`` is its largest value so far.
+    """
+
     def __init__(self) -> None:
-        self.lateness = Histogram()  # wake-up after the deadline
+        self.lateness = Histogram()  # wake-up after the deadline; on an overrun, vs the missed one
         self.compute = Histogram()  # estimation + control + safety + actuation
         self.io = Histogram()  # HAL read + write
         self.emulator = Histogram()  # the in-process emulator's step on the wall clock (sim only)
@@ -66,7 +94,15 @@ class TimingStats:
         self.max_consecutive_overruns = 0
         self.skipped = 0
 
+    def overrun(self) -> None:
+        """Count one overrun, and one more in the current run of consecutive ones."""
+        self.overruns += 1
+        self.consecutive_overruns += 1
+        self.max_consecutive_overruns = max(self.max_consecutive_overruns, self.consecutive_overruns)
+
     def summary(self) -> dict:
+        """lateness, compute, io (each ``Histogram.summary_us``), overruns, skipped_ticks,
+        max_consecutive_overruns; and emulator when the in-process emulator was timed."""
         out = {"lateness": self.lateness.summary_us(), "compute": self.compute.summary_us(),
                "io": self.io.summary_us(), "overruns": self.overruns, "skipped_ticks": self.skipped,
                "max_consecutive_overruns": self.max_consecutive_overruns}
@@ -76,52 +112,57 @@ class TimingStats:
 
 
 class WallClock:
-    """Absolute deadlines on time.monotonic; sleep, then spin the last ``spin_s`` for accuracy."""
+    """Absolute deadlines on ``clock`` (time.monotonic); sleep, then spin the last ``spin_s``
+    for accuracy. ``clock`` and ``sleep`` are injectable so tests can drive simulated time."""
 
-    def __init__(self, period: float, overrun: str = "skip", spin_s: float = 0.0) -> None:
+    def __init__(self, period: float, overrun: str = "skip", spin_s: float = 0.0, *,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], object] = time.sleep) -> None:
         if overrun not in ("skip", "catch_up"):
             raise ValueError(f"overrun policy must be 'skip' or 'catch_up', got {overrun!r}")
         self.period = period
         self.overrun = overrun
         self.spin_s = spin_s
-        self.t0 = time.monotonic()
-        self.k = 0
-        self.deadline = self.t0
+        self._clock = clock
+        self._sleep = sleep
+        self.start()
 
     def now(self) -> float:
-        return time.monotonic() - self.t0
+        return self._clock() - self.t0
 
     def start(self) -> None:
-        self.t0 = time.monotonic()
+        self.t0 = self._clock()
         self.k = 0
         self.deadline = self.t0
 
     def wait_next(self, stats: TimingStats) -> None:
-        """Sleep to the next deadline; record lateness and overruns."""
+        """Sleep to the next tick's deadline; record its lateness and any overrun."""
         self.k += 1
         self.deadline = self.t0 + self.k * self.period
-        now = time.monotonic()
-        if now > self.deadline:  # the tick's work ran past the deadline: an overrun
-            stats.overruns += 1
-            stats.consecutive_overruns += 1
-            stats.max_consecutive_overruns = max(stats.max_consecutive_overruns, stats.consecutive_overruns)
-            if self.overrun == "skip":
-                missed = int((now - self.deadline) / self.period) + 1
-                stats.skipped += missed
-                self.k += missed
-                self.deadline = self.t0 + self.k * self.period
-            else:
-                stats.lateness.add(now - self.deadline)
-                return
-        else:
+        late = self._clock() - self.deadline
+        if late <= 0.0:
             stats.consecutive_overruns = 0
-        wake = self.deadline - self.spin_s
-        delay = wake - time.monotonic()
+            stats.lateness.add(self._sleep_until(self.deadline))
+            return
+        stats.overrun()
+        stats.lateness.add(late)
+        if self.overrun == "catch_up":  # run the missed tick now
+            return
+        missed = int(late / self.period) + 1  # the deadlines at or before now: d_k .. d_{k+missed-1}
+        stats.skipped += missed
+        self.k += missed
+        self.deadline = self.t0 + self.k * self.period
+        self._sleep_until(self.deadline)
+
+    def _sleep_until(self, deadline: float) -> float:
+        """Sleep to ``spin_s`` before ``deadline``, spin the rest; the wake-up's lateness (s)."""
+        delay = deadline - self.spin_s - self._clock()
         if delay > 0:
-            time.sleep(delay)
-        while time.monotonic() < self.deadline:
-            pass
-        stats.lateness.add(time.monotonic() - self.deadline)
+            self._sleep(delay)
+        now = self._clock()
+        while now < deadline:
+            now = self._clock()
+        return now - deadline
 
     @property
     def t(self) -> float:

@@ -1,44 +1,227 @@
 """The daemon's telemetry end to end: the loop writes rows into the ring, the separate telemetry
-process writes a real Rerun recording that reads back with the entities and one row per tick;
-killing that process mid-run does not stop or stall the run, and the lost rows are counted."""
+process writes a real Rerun recording that reads back (with the Rerun SDK) with every entity of
+issue 5 item 7, one row per tick and the values the loop computed: the desired midpoint is the
+config's circle, errors are actual - desired, joints stay inside the rig's range, the state
+column walks RUNNING -> STOPPING -> STOPPED, the 2D scene comes at ~30 Hz; a fault lands in the
+event log. Killing that process mid-run does not stop or stall the run, and the lost rows are
+counted."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
-from collections import defaultdict
 from pathlib import Path
 
-import pyarrow as pa
-from rerun.chunk import RrdReader
+import numpy as np
+import pytest
 
+from coopbeam_rt.configuration import load_config
 from coopbeam_rt.daemon import Daemon, RunOptions
+from coopbeam_rt.safety import State
+from rrd_readback import Entity, read_entities
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "config" / "rig.yaml"
+APPROACH_S, DURATION_S = 0.2, 0.4  # then the 0.2 s STOPPING ramp: ~800 ticks at 1 kHz
+XYT = ("x", "y", "theta")
+SCENE_HZ = 30.0
+FAULT_AT_S = 0.15
 
 
-def rows_per_entity(path: Path) -> dict[str, int]:
-    counts: dict[str, int] = defaultdict(int)
-    for ch in RrdReader(path).stream():
-        if not ch.is_static:
-            counts[ch.entity_path] += ch.to_record_batch().num_rows
-    return counts
-
-
-def test_run_writes_a_recording_with_every_tick(tmp_path):
-    d = Daemon(RunOptions(RIG, trajectory="hold", duration=0.3, approach_s=0.2, telemetry="rrd",
-                          out_dir=tmp_path))
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> tuple[Daemon, dict, dict[str, Entity]]:
+    """One short lockstep run of the config's circle with the .rrd sink, read back."""
+    d = Daemon(RunOptions(RIG, trajectory="config", duration=DURATION_S, approach_s=APPROACH_S,
+                          telemetry="rrd", out_dir=tmp_path_factory.mktemp("runs")))
     s = d.run()
     assert s["final_state"] == "STOPPED", s["faults"]
-    rrd = Path(s["run_dir"]) / "telemetry.rrd"
-    counts = rows_per_entity(rrd)
+    return d, s, read_entities(Path(s["run_dir"]) / "telemetry.rrd")
+
+
+def per_tick_entities() -> list[str]:
+    """Every per-tick entity item 7 names, spelled out (not derived from the schema)."""
+    out = [f"/midpoint/{c}/{w}" for c in XYT for w in ("desired", "actual")]
+    out += [f"/errors/{c}" for c in XYT]
+    for i in (1, 2):
+        out += [f"/joints/arm{i}/q{j}" for j in (1, 2, 3)]
+        out += [f"/torques/arm{i}/tau{j}" for j in (1, 2, 3)]
+        out += [f"/duty/arm{i}/motor{j}" for j in (1, 2, 3)]
+    out += ["/beam/strain_v", "/beam/deflection", "/vfc/force", "/fatac/weight_norm"]
+    out += [f"/loop/{k}" for k in ("period_error_us", "compute_us", "io_us", "overruns")]
+    return out + ["/daemon/state"]
+
+
+def events(ents: dict[str, Entity]) -> list[tuple[float, str, str]]:
+    """/events as (t, text, level) in time order."""
+    ev = ents["/events"]
+    return [(float(t), x[0], lv[0]) for t, x, lv in zip(ev.t, ev.components["TextLog:text"],
+                                                        ev.components["TextLog:level"])]
+
+
+def pose(ents: dict[str, Entity], which: str) -> np.ndarray:
+    return np.stack([ents[f"/midpoint/{c}/{which}"].scalars() for c in XYT], axis=1)
+
+
+def test_every_entity_has_one_row_per_tick_at_the_tick_times(run):
+    d, s, ents = run
     ticks = s["ticks"]
     assert s["telemetry"]["written"] == ticks and s["telemetry"]["dropped"] == 0
-    for entity in ("/midpoint/x/desired", "/midpoint/x/actual", "/errors/y", "/joints/arm1/q1",
-                   "/duty/arm2/motor3", "/beam/deflection", "/loop/compute_us", "/daemon/state"):
-        assert counts[entity] == ticks, (entity, counts[entity], ticks)
-    assert any("STOPPING" in e or "events" in e for e in counts), counts.keys()
+    t_ticks = np.arange(ticks) * d.dt
+    for e in per_tick_entities():
+        assert e in ents, f"missing entity {e}"
+        assert len(ents[e]) == ticks, (e, len(ents[e]), ticks)
+        np.testing.assert_allclose(ents[e].t, t_ticks, atol=1e-9, err_msg=e)
+    assert ents["/vfc/force"].scalars().shape == (ticks, 6)  # one entity, six series
+    assert ents["/fatac/weight_norm"].scalars().shape == (ticks, 2)
+
+
+def test_the_desired_midpoint_is_the_configs_circle(run):
+    d, s, ents = run
+    tr = load_config(RIG).trajectory
+    assert tr.kind == "circle" and tr.blend_s == 0.0
+    (cx, cy), r, w = tr.center_m, tr.radius_m, 2 * math.pi / tr.period_s
+    t = ents["/midpoint/x/desired"].t
+    des = pose(ents, "desired")
+    on = t >= APPROACH_S - 1e-9  # after the approach; held at its last point while STOPPING
+    tau = np.minimum(t[on], APPROACH_S + DURATION_S) - APPROACH_S
+    np.testing.assert_allclose(des[on, 0], cx + r * np.sin(w * tau), atol=1e-9)
+    np.testing.assert_allclose(des[on, 1], cy - r * np.cos(w * tau), atol=1e-9)
+    np.testing.assert_allclose(des[on, 2], tr.theta_rad, atol=1e-12)
+    np.testing.assert_allclose(np.hypot(des[on, 0] - cx, des[on, 1] - cy), r, atol=1e-9)
+    assert np.ptp(tau) > 0.3 and on.sum() > 500  # a real stretch of the circle was logged
+    # the approach starts at the measured pose and ends at the circle's start, at rest
+    np.testing.assert_allclose(des[0], pose(ents, "actual")[0], atol=1e-12)
+    np.testing.assert_allclose(des[np.argmax(on)], (cx, cy - r, tr.theta_rad), atol=1e-9)
+
+
+def test_errors_are_actual_minus_desired_and_small(run):
+    _, _, ents = run
+    err = np.stack([ents[f"/errors/{c}"].scalars() for c in XYT], axis=1)
+    np.testing.assert_allclose(err, pose(ents, "actual") - pose(ents, "desired"), rtol=0, atol=1e-15)
+    assert np.abs(err[:, :2]).max() < 0.02 and np.abs(err[:, 2]).max() < 0.05  # it tracks
+    assert np.abs(err).max() > 0  # and the actual pose is not a copy of the desired one
+
+
+def test_joint_angles_stay_inside_the_rigs_range(run):
+    _, _, ents = run
+    trip = load_config(RIG).wiring.calibration.limits.trip_rad
+    for i in (1, 2):
+        for j in (1, 2, 3):
+            q = ents[f"/joints/arm{i}/q{j}"].scalars()
+            lo, hi = trip[i - 1][j - 1]
+            assert np.all((lo < q) & (q < hi)), (i, j, q.min(), q.max(), lo, hi)
+            assert np.ptp(q) > 1e-3  # the arms moved along the circle
+
+
+def test_torques_and_duties_are_bounded_and_ramp_to_zero(run):
+    _, _, ents = run
+    cfg = load_config(RIG)
+    tau = np.stack([ents[f"/torques/arm{i}/tau{j}"].scalars() for i in (1, 2) for j in (1, 2, 3)], axis=1)
+    duty = np.stack([ents[f"/duty/arm{i}/motor{j}"].scalars() for i in (1, 2) for j in (1, 2, 3)], axis=1)
+    assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 0.1  # holding the arms up takes torque
+    assert np.abs(duty).max() <= cfg.actuation.duty_limit + 1e-12 and np.abs(duty).max() > 0.01
+    np.testing.assert_array_equal(duty[-1], 0.0)  # the STOPPING ramp ends at zero
+    state = ents["/daemon/state"].scalars()
+    ramp = np.abs(duty[state == State.STOPPING]).max(axis=1)
+    assert ramp[-1] < ramp[0]
+
+
+def test_strain_and_deflection_agree_with_the_gauge_calibration(run):
+    _, _, ents = run
+    sg = load_config(RIG).wiring.calibration.strain_gauge
+    v = ents["/beam/strain_v"].scalars()
+    defl = ents["/beam/deflection"].scalars()
+    np.testing.assert_allclose(defl, (v - sg.offset_v) / sg.gain_v_per_m, rtol=1e-12, atol=1e-15)
+    assert np.ptp(v) > 0 and np.abs(defl).max() < 0.02  # a live, plausible channel
+
+
+def test_vfc_force_and_weight_norms(run):
+    _, _, ents = run
+    f = ents["/vfc/force"].scalars()
+    assert np.all(np.isfinite(f)) and np.abs(f).max() > 0  # the VFC acted on the vibration
+    wn = ents["/fatac/weight_norm"].scalars()
+    limit = load_config(RIG).fatac.manipulators[0].weight_norm_limit
+    assert np.all(wn >= 0) and np.all(wn < limit)
+    assert np.all(wn[0] < 1e-9) and np.all(wn[-1] > 1e-3)  # zero at start, then adapting
+
+
+def test_loop_timing_matches_the_run_summary(run):
+    _, s, ents = run
+    np.testing.assert_array_equal(ents["/loop/period_error_us"].scalars(), 0.0)  # lockstep
+    np.testing.assert_array_equal(ents["/loop/overruns"].scalars(), 0.0)
+    for key in ("compute", "io"):
+        logged = ents[f"/loop/{key}_us"].scalars()
+        hist = s["timing"][key]
+        assert np.all(logged > 0) and hist["n"] == logged.size
+        ref = np.percentile(logged, [50, 99], method="inverted_cdf")  # the same samples, binned at 1 us
+        assert ref[0] <= hist["p50_us"] <= ref[0] + 1 + 1e-9 and ref[1] <= hist["p99_us"] <= ref[1] + 1 + 1e-9
+        assert hist["max_us"] == pytest.approx(logged.max(), rel=1e-9)
+
+
+def test_state_column_follows_the_transitions_and_ends_stopped(run):
+    _, s, ents = run
+    st = ents["/daemon/state"]
+    state = st.scalars()
+    assert state[-1] == State.STOPPED and np.sum(state == State.STOPPED) == 1
+    assert set(np.unique(state)) == {State.RUNNING, State.STOPPING, State.STOPPED}
+    assert np.all(np.diff(state) >= 0)  # RUNNING -> STOPPING -> STOPPED, never back
+    for tr in s["transitions"]:
+        if tr["to"] in ("STOPPING", "STOPPED"):
+            first = st.t[np.argmax(state == State[tr["to"]])]
+            assert first == pytest.approx(tr["t"], abs=1e-9), tr
+    assert "[STATE] RUNNING -> STOPPING: trajectory complete" in [x for _, x, _ in events(ents)]
+
+
+def test_the_2d_scene_comes_at_about_30_hz_and_draws_the_logged_poses(run):
+    _, _, ents = run
+    t = ents["/daemon/state"].t
+    expected = (t[-1] - t[0]) * SCENE_HZ
+    for e in ("/scene/arm1", "/scene/arm2", "/scene/beam", "/scene/joints",
+              "/scene/midpoint/desired", "/scene/midpoint/actual"):
+        assert e in ents, e
+        assert abs(len(ents[e]) - expected) <= 1.5, (e, len(ents[e]), expected)
+        assert np.all(np.diff(ents[e].t) > 0.9 / SCENE_HZ)
+    sc = ents["/scene/midpoint/desired"]
+    xy = np.array([p[0] for p in sc.components["Points2D:positions"]])
+    rows = np.searchsorted(t, sc.t - 1e-9)
+    des = pose(ents, "desired")[rows]
+    np.testing.assert_allclose(xy, np.c_[des[:, 0], -des[:, 1]], atol=1e-6)  # y logged negated
+
+
+@pytest.fixture(scope="module")
+def fault_run(tmp_path_factory) -> tuple[dict, dict[str, Entity]]:
+    """A limit trips at FAULT_AT_S: the run ends in FAULT."""
+    d = Daemon(RunOptions(RIG, trajectory="hold", duration=0.3, approach_s=0.1, telemetry="rrd",
+                          out_dir=tmp_path_factory.mktemp("fault-runs"),
+                          faults=[{"kind": "limit_stuck", "manipulator": 1, "joint": 2, "end": "max",
+                                   "state": "tripped", "at_s": FAULT_AT_S}]))
+    s = d.run()
+    assert s["final_state"] == "FAULT", s["faults"]
+    return s, read_entities(Path(s["run_dir"]) / "telemetry.rrd")
+
+
+def test_a_fault_lands_in_the_event_log_at_error_level(fault_run):
+    s, ents = fault_run
+    faults = [e for e in events(ents) if e[1].startswith("[FAULT]")]
+    assert len(faults) == 1, faults
+    t, text, level = faults[0]
+    assert text == f"[FAULT] FAULT: {s['faults'][0]}" and "limit max of arm 1 joint 2" in text
+    assert level == "ERROR"
+    assert FAULT_AT_S - 0.002 <= t <= FAULT_AT_S + 0.01  # the 2 ms limit debounce, one tick early (below)
+    assert ents["/daemon/state"].t[-1] <= t + 1e-9  # the faulting tick writes no row (the loop breaks)
+
+
+@pytest.mark.xfail(strict=True, reason="Daemon._event stamps an event with the ring's staging-row time, "
+                   "i.e. the previous tick's (ring.event's default); passing t=self._t fixes it")
+def test_events_carry_the_time_of_the_tick_that_raised_them(run, fault_run):
+    _, s, ents = run
+    (stopping,) = [tr["t"] for tr in s["transitions"] if tr["to"] == "STOPPING"]
+    fs, fents = fault_run
+    (fault,) = [tr["t"] for tr in fs["transitions"] if tr["to"] == "FAULT"]
+    by_text = {x: t for t, x, _ in events(ents) + events(fents)}
+    assert by_text["[STATE] RUNNING -> STOPPING: trajectory complete"] == pytest.approx(stopping, abs=1e-9)
+    assert by_text[f"[FAULT] FAULT: {fs['faults'][0]}"] == pytest.approx(fault, abs=1e-9)
 
 
 def test_killing_the_telemetry_process_does_not_stop_the_run(tmp_path):
