@@ -20,6 +20,7 @@ from __future__ import annotations
 import enum
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import numpy as np
 
@@ -80,6 +81,10 @@ class RigIO(ABC):
         self.devices: tuple[DeviceWiring, DeviceWiring] = (self.wiring.device(1), self.wiring.device(2))
         self.state = State.UNCONFIGURED
         self.fault: HalError | None = None
+        #: the time base of ``frame.t`` and of the limits' debounce (s): the monotonic clock by
+        #: default; a loop on virtual time (lockstep) sets its own clock here, so that a
+        #: debounce spans the same number of ticks whatever the host's speed
+        self.clock: Callable[[], float] = time.monotonic
         self._io: list[DeviceIO] = []
         # channel plan: where each quantity sits in each device's AI / DI vector. Both devices
         # read into one buffer per kind (per-device views of it are what the tasks fill), so
@@ -166,7 +171,7 @@ class RigIO(ABC):
             raise HalError(f"read in state {self.state.value}")
         self._read_devices()
         f = self.frame
-        f.t = now = time.monotonic()
+        f.t = now = self.clock()
         self._decoder.decode(self._ai_all, self._di_all, now)
         return f
 

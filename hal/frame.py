@@ -14,7 +14,7 @@ import numpy as np
 class SensorFrame:
     """One calibrated read of both manipulators' sensors."""
 
-    t: float = 0.0  # s, monotonic clock of the read
+    t: float = 0.0  # s, the HAL's clock at the read (RigIO.clock: monotonic unless the loop sets it)
     q: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))  # rad, joint angles
     deflection: float = 0.0  # m, beam deflection at the strain gauge
     limits: np.ndarray = field(default_factory=lambda: np.zeros((2, 3, 2), dtype=bool))  # [arm, joint, min/max] tripped
