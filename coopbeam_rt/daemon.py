@@ -7,9 +7,16 @@ One tick:
  3. estimation: grasp poses by FK, the midpoint, filtered rates, vibration velocity;
  4. control (RUNNING/STOPPING): X_d(t) -> per-manipulator FATAC + VFC -> joint torques;
  5. actuation: torque -> volts -> duty, saturated; STOPPING ramps the duty down to zero;
- 6. HAL write, or the safe outputs when the state does not enable them;
+ 6. HAL write when the latch enables outputs (RUNNING, STOPPING), else the safe outputs;
  7. telemetry: one row into the shared-memory ring (no Rerun call in the loop);
  8. wait for the next absolute deadline (or, lockstep, advance the emulator one period).
+
+Around the loop: configure refuses to start (a user error, exit 2, nothing moves) on a FAULT or
+ESTOP latched by an earlier run (``latch_store``), measured joints outside their ranges or a
+planned motion out of reach (``reachability``); a pressed e-stop or implausible sensors latch
+FAULT. Every state change goes to systemd (STATUS=), to the recording (an event) and, for
+FAULT/ESTOP, to the state directory. Any exception ends in FAULT with safe outputs and a
+summary; shutdown keeps pinging systemd's watchdog while it waits.
 """
 
 from __future__ import annotations
@@ -27,19 +34,35 @@ from typing import Optional
 
 import numpy as np
 
-from coopbeam_rt import factory
+from coopbeam_rt import factory, reachability
 from coopbeam_rt.configuration import RigConfig, load_config, system_params
 from coopbeam_rt.control import trajectory as traj
+from coopbeam_rt.errors import UserError
 from coopbeam_rt.estimation import Estimator
+from coopbeam_rt.latch_store import LatchStore
 from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
 from coopbeam_rt.run_metrics import RunMetrics
-from coopbeam_rt.safety import SafetyLatch, State
+from coopbeam_rt.safety import SafetyLatch, State, Transition, frame_problem
 from hal.base import HalError
 from hal.frame import Command
 
 log = logging.getLogger("coopbeam_rt.daemon")
 _ZERO3 = (0.0, 0.0, 0.0)  # X_d' = X_d'' = 0 while STOPPING
+
+#: the ni backend's default loop rate: the USB rig's HAL round allows at most ~409 Hz (p99 over
+#: gRPC, docs/daemon.md "The loop rate on the USB rig"); 100 Hz is the documented HIL/USB rate
+NI_RATE_HZ = 100.0
+#: the telemetry process's drain after the ring closes, before SIGTERM (then up to half this
+#: again before SIGKILL: TelemetryProcess.stop)
+TELEMETRY_DRAIN_S = 10.0
+#: closing the HAL (safe outputs, then the tasks) over gRPC: two devices, a few deadline-bound calls
+HAL_CLOSE_BUDGET_S = 5.0
+
+
+class StartRefused(UserError):
+    """Configure found a reason not to start before anything moved (a latch left by an earlier
+    run, joints outside their ranges, a planned pose out of reach): exit 2, not a FAULT."""
 
 
 @dataclass
@@ -50,7 +73,7 @@ class RunOptions:
     duration: Optional[float] = None  # s of trajectory after the approach (default: config)
     trajectory: str = "config"  # config | circle | hold
     clock: str = "lockstep"  # lockstep (sim only) | wall
-    rate_hz: Optional[float] = None  # default 1 / simulation.dt_s
+    rate_hz: Optional[float] = None  # default: default_period_s(backend) (ni 100 Hz, sim 1 / dt_s)
     approach_s: float = 1.0  # move from the measured pose to the trajectory's start
     ramp_s: float = 0.2  # STOPPING ramp
     overrun: str = "skip"  # skip | catch_up
@@ -65,6 +88,20 @@ class RunOptions:
     cpus: Optional[list[int]] = None  # the loop's CPUs (wall clock); None: the last allowed CPU
     seed: Optional[int] = None
     faults: list = field(default_factory=list)  # extra emulator fault specs (sim)
+    # where a latched FAULT/ESTOP is persisted (latched.json) and checked at configure; None:
+    # nothing persisted (dev and demo runs). The CLI defaults it to $STATE_DIRECTORY.
+    state_dir: Optional[Path] = None
+    plan_step_s: float = 0.01  # the reachability check samples the plan this often
+    # planned joint angles must stay this far inside their ranges: room for the tracking error
+    # and the gear backlash (<= 0.035 rad on the rig), so a planned pose never trips a limit
+    plan_margin_rad: float = 0.05
+
+
+def default_period_s(backend: str, cfg: RigConfig) -> float:
+    """The loop period when ``--rate`` is not given: 1 / NI_RATE_HZ on the ni backend (the USB
+    rig cannot run the emulator's 1 kHz: every tick would overrun, and the overrun watchdog
+    would stop the rig within ten), the config's ``simulation.dt_s`` on the emulator."""
+    return 1.0 / NI_RATE_HZ if backend == "ni" else cfg.simulation.dt_s
 
 
 def make_trajectory(cfg: RigConfig, kind: str, start: np.ndarray, approach_s: float):
@@ -106,7 +143,7 @@ class Daemon:
         self.opts = opts
         self.cfg = cfg or load_config(opts.config)
         cfg = self.cfg
-        self.dt = 1.0 / opts.rate_hz if opts.rate_hz else cfg.simulation.dt_s
+        self.dt = 1.0 / opts.rate_hz if opts.rate_hz else default_period_s(opts.backend, cfg)
         self.params = system_params(cfg, "nominal")
         self.controller = factory.cooperative_controller(cfg, self.dt)  # the loop's dt (ClampedVFC)
         self.drive = factory.drive_model(cfg)
@@ -122,12 +159,19 @@ class Daemon:
             self.controller._arms = self.estimator.fusion.arms
         limits = [g.weight_norm_limit for g in (cfg.fatac.manipulators or (cfg.fatac.combined,))]
         self.monitors = Monitors(self.dt, weight_norm_limit=min((v for v in limits if v), default=None))
-        self.latch = SafetyLatch()
+        self.latch = SafetyLatch(on_transition=self._on_transition)
+        self.latch_store = LatchStore(opts.state_dir) if opts.state_dir is not None else None
+        self.latch_file: Optional[str] = None  # the latched.json this run wrote
+        self.joint_ranges = reachability.joint_ranges(cfg)
         self.stats = TimingStats()
         self.cmd = Command()
         self.rig = None
         self.hal = self._open_hal()
         self._stop_requested: Optional[str] = None
+        self.refused: Optional[str] = None  # why configure refused to start (StartRefused)
+        self._t = 0.0  # the loop's time of the present tick
+        self._frame = None  # the last sensor frame (the fault tick's telemetry row)
+        self._stopping_sent = False  # STOPPING=1 went to systemd
         self._x_des = (0.0, 0.0, 0.0)  # this tick's X_d (telemetry, metrics)
         self._ramp_t0: Optional[float] = None  # start of the STOPPING ramp
         self.run_dir = new_run_dir(opts.out_dir)
@@ -228,63 +272,147 @@ class Daemon:
         row[i["state"]] = int(self.latch.state)
         self.ring.write()
 
-    def _event(self, text: str, error: bool = False) -> None:
+    def _event(self, text: str, state: State = State.RUNNING, t: Optional[float] = None) -> None:
+        """One event into the ring: the consumer logs it to /events (FAULT/ESTOP as errors)."""
         if self.telemetry is not None:
             from coopbeam_rt.telemetry import EventCode, Level
 
-            self.ring.event(text, EventCode.FAULT if error else EventCode.STATE,
-                            Level.ERROR if error else Level.INFO)
+            code = {State.FAULT: EventCode.FAULT, State.ESTOP: EventCode.ESTOP}.get(state, EventCode.STATE)
+            self.ring.event(text, code, Level.ERROR if code != EventCode.STATE else Level.INFO, t=t)
+
+    def _on_transition(self, tr: Transition) -> None:
+        """Every state change, wherever it happens: STATUS= (with READY=1 or STOPPING=1 where
+        they belong) to systemd, an event in the recording, and a FAULT/ESTOP persisted to the
+        state directory (a restart must not move the arms until an operator resets it)."""
+        status = f"{tr.new.name} at {1.0 / self.dt:g} Hz ({self.opts.backend})"
+        if tr.new in (State.STOPPING, State.STOPPED, State.FAULT, State.ESTOP):
+            status += f": {tr.reason}"
+        if tr.new is State.READY:
+            self.notifier.ready(status=status + ", outputs safe")
+        elif tr.new is State.STOPPING:
+            self._notify_stopping(status)
+        else:
+            self.notifier.status(status)
+        self._event(f"{tr.old.name} -> {tr.new.name}: {tr.reason}", tr.new, t=tr.t)
+        if tr.new in (State.FAULT, State.ESTOP) and self.latch_store is not None:
+            try:
+                self.latch_store.save(tr.new.name, tr.reason, tr.t, self.run_dir)
+                self.latch_file = str(self.latch_store.path)
+            except OSError as exc:  # the rig is safe already; say loudly that it will not stay latched
+                log.error("could not persist the %s latch to %s: %s", tr.new.name, self.latch_store.path, exc)
+
+    def _notify_stopping(self, status: str) -> None:
+        self._stopping_sent = True
+        self.notifier.stopping(status=status)
 
     def run(self) -> dict:
-        o = self.opts
+        """Configure, run the loop, shut down; returns the summary on every path (a refused
+        start: ``summary["refused"]``; a fault or an internal error: final_state FAULT/ESTOP)."""
         t_wall0 = time.time()
         self.ring = None
         try:
             self._start_telemetry()
-            self.hal.configure()
-            frame = self.hal.read()
-            self.estimator.update(frame.q, frame.deflection)
-            reason = self._plausible(frame)
-            if reason:
-                raise HalError(f"not starting: {reason}")
-            start = self.estimator.midpoint.copy()
-            self.trajectory = make_trajectory(self.cfg, o.trajectory, start, o.approach_s)
-            self.latch.configured()
-            self.notifier.ready(status=f"READY at {1.0 / self.dt:.0f} Hz, {self.opts.backend} backend")
+            self.hal.configure()  # the safe levels on every output first
+            self._configure()
             self.hal.activate()
             self._loop()
+        except StartRefused as exc:
+            self.refused = str(exc)
+            log.error("%s", exc)
         except HalError as exc:
             self._fault(str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bug must still end safe, latched and summarised
+            log.exception("internal error in the daemon")
+            self._fault(f"internal error: {type(exc).__name__}: {exc}")
         finally:
-            self.hal.close()  # safe outputs, then clear the tasks
-            self.telemetry_stats = None
-            if self.ring is not None:
-                self.telemetry_stats = self.ring.stats()
-                if self.telemetry is not None:
-                    self.telemetry.stop(timeout_s=10)
-                self.ring.close()
+            self._shutdown()
         return self._summary(t_wall0)
 
+    def _duration(self) -> float:
+        """The planned motion's length in s: the approach, then the trajectory."""
+        o = self.opts
+        return (o.duration if o.duration is not None else self.cfg.simulation.duration_s) + o.approach_s
+
+    def _configure(self) -> None:
+        """INIT -> READY, or a refusal before anything moves: a latch left by an earlier run,
+        measured joints outside their ranges, a planned pose out of reach (StartRefused); a
+        pressed e-stop or implausible sensors (HalError -> FAULT)."""
+        o = self.opts
+        if self.latch_store is not None:
+            rec = self.latch_store.load()
+            if rec is not None:
+                daq = f" --daq {o.daq}" if o.daq else ""
+                raise StartRefused(
+                    f"not starting: the rig is latched in {rec.describe()}. Check the rig, release "
+                    f"the e-stop, then clear it with: coopbeam-rt reset --config {o.config} "
+                    f"--backend {o.backend}{daq} --state-dir {self.latch_store.state_dir}")
+        frame = self._frame = self.hal.read()
+        self.estimator.update(frame.q, frame.deflection)
+        reason = self._plausible(frame)
+        if reason:
+            raise HalError(f"not starting: {reason}")
+        q = frame.q.tolist()
+        problem = reachability.joints_outside(q, self.joint_ranges)
+        if problem:
+            raise StartRefused(f"not starting: {problem}")
+        start = self.estimator.midpoint.copy()
+        self.trajectory = make_trajectory(self.cfg, o.trajectory, start, o.approach_s)
+        problem = reachability.first_unreachable(
+            self.trajectory, self._duration(), self.params, self.joint_ranges, reachability.elbow_signs(q),
+            step_s=o.plan_step_s, margin_rad=o.plan_margin_rad, progress=self.pinger.ping)
+        if problem:
+            raise StartRefused(f"not starting: {problem} (the approach from the measured pose takes "
+                               f"the first {o.approach_s:g} s)")
+        self.latch.configured()  # -> READY=1
+
     def _plausible(self, frame) -> Optional[str]:
-        if frame.estop:
-            return "e-stop pressed"
-        return self.monitors.sensors(frame)
+        return frame_problem(frame, self.monitors)
 
     def _fault(self, reason: str, estop: bool = False) -> None:
-        self.latch.t = getattr(self, "_t", 0.0)
-        (self.latch.estop if estop else self.latch.fault)(reason)
-        self.faults.append(reason)
-        self.notifier.status(f"{self.latch.state.name}: {reason}")
-        self._event(f"{self.latch.state.name}: {reason}", error=True)
-        log.error("%s: %s", "ESTOP" if estop else "FAULT", reason)
+        """Safe outputs first, then latch (STATUS=, event, persisted latch: _on_transition),
+        log, and the fault tick's telemetry row (so /daemon/state shows FAULT/ESTOP)."""
         try:
             self.hal.safe()
-        except HalError:
+        except Exception:  # noqa: BLE001 - a failing device must not keep the latch from latching
             pass
+        self.latch.t = self._t
+        (self.latch.estop if estop else self.latch.fault)(reason)
+        self.faults.append(reason)
+        log.error("%s: %s", "ESTOP" if estop else "FAULT", reason)
+        if self.telemetry is not None and self._frame is not None:
+            try:
+                self._telemetry_row(self._t, self._x_des, self._frame, 0.0, 0.0)
+            except Exception:  # noqa: BLE001 - the row is a record, the fault is already latched
+                log.exception("the fault tick's telemetry row")
+
+    def _shutdown(self) -> None:
+        """Every exit path: the HAL closed (safe outputs, then the tasks), STOPPING=1 if the
+        controlled stop did not send it, then the telemetry drain; the watchdog pinged
+        throughout (after STOPPING=1 systemd bounds the rest by TimeoutStopSec)."""
+        from coopbeam_rt.rt.notify import call_pinging
+
+        call_pinging(self.pinger, self.hal.close)  # never raises
+        if not self._stopping_sent:
+            why = self.refused or (f"{self.latch.state.name}: {self.latch.reason}" if self.latch.reason
+                                   else self.latch.state.name)
+            self._notify_stopping(f"shutting down after {why}")
+        self.telemetry_stats = None
+        if self.ring is not None:
+            self.telemetry_stats = self.ring.stats()
+            if self.telemetry is not None:
+                call_pinging(self.pinger, self.telemetry.stop, timeout_s=TELEMETRY_DRAIN_S)
+            self.ring.close()
+
+    @staticmethod
+    def worst_case_shutdown_s(opts: RunOptions) -> float:
+        """From STOPPING=1 to exit, at worst: the ramp, the HAL close, the telemetry drain and
+        its escalation (SIGTERM, then SIGKILL), plus a second for the summary. The unit's
+        TimeoutStopSec must cover it (tests/rt/test_rt_systemd_unit.py)."""
+        return opts.ramp_s + HAL_CLOSE_BUDGET_S + TELEMETRY_DRAIN_S + max(1.0, TELEMETRY_DRAIN_S / 2) + 1.0
 
     def _loop(self) -> None:
         o, dt = self.opts, self.dt
-        duration = (o.duration if o.duration is not None else self.cfg.simulation.duration_s) + o.approach_s
+        duration = self._duration()
         rig_step = None
         if o.clock == "lockstep":
             if self.rig is None:
@@ -317,7 +445,7 @@ class Daemon:
             self._t = latch.t = t
             t0 = perf()
             try:
-                frame = hal.read()
+                frame = self._frame = hal.read()
             except HalError as exc:
                 self._fault(str(exc))
                 break
@@ -330,7 +458,10 @@ class Daemon:
             t_c = perf() - t1
             t2 = perf()
             try:
-                hal.write(cmd)
+                if latch.outputs_enabled:  # DESIGN "One tick" 6: the latch gates the outputs
+                    hal.write(cmd)
+                else:
+                    hal.safe()
             except HalError as exc:
                 self._fault(str(exc))
                 break
@@ -371,9 +502,7 @@ class Daemon:
             return reason, False
         est.update_rows(ql, frame.deflection)
         if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
-            latch.stop(self._stop_requested or "trajectory complete")
-            self.notifier.stopping(status=f"STOPPING: {latch.reason}")
-            self._event(f"RUNNING -> STOPPING: {latch.reason}")
+            latch.stop(self._stop_requested or "trajectory complete")  # STOPPING=1: _on_transition
         x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t, duration))
         self._x_des = x_des
         if latch.state is State.STOPPING:
@@ -408,6 +537,8 @@ class Daemon:
             "timing": self.stats.summary(),
             "faults": self.faults,
             "final_state": self.latch.state.name,
+            "refused": self.refused,  # why configure did not start (nothing moved), else None
+            "latch_file": self.latch_file,  # the latched.json a FAULT/ESTOP wrote, else None
             "transitions": [{"t": tr.t, "from": tr.old.name, "to": tr.new.name, "reason": tr.reason}
                             for tr in self.latch.history],
             "wall_time_s": time.time() - t_wall0,

@@ -3,14 +3,21 @@ a small explicit machine with named inputs and outputs.
 
 States: INIT -> READY (outputs safe) -> RUNNING -> STOPPING (controlled ramp) -> STOPPED.
 FAULT and ESTOP are latched: leaving them takes an explicit ``reset()`` with the e-stop released
-and the sensors plausible. ``outputs_enabled`` is the machine's one output that matters: only
-RUNNING and STOPPING let commands through; every other state means safe outputs.
+and the sensors plausible, and leads back to READY, never to motion. ``outputs_enabled`` is the
+machine's one output that matters: only RUNNING and STOPPING let commands through; every other
+state means safe outputs.
+
+``on_transition`` is told of every state change (the daemon sends systemd's STATUS=, logs the
+telemetry event and persists a latched FAULT/ESTOP there), so no caller of an input has to
+remember to report what it changed.
 """
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Optional
 
 
 class State(enum.IntEnum):
@@ -37,12 +44,16 @@ class SafetyLatch:
     reason: str = ""
     history: list[Transition] = field(default_factory=list)
     t: float = 0.0
+    on_transition: Optional[Callable[[Transition], None]] = field(default=None, repr=False, compare=False)
 
     def _go(self, new: State, reason: str) -> None:
         if new is not self.state:
-            self.history.append(Transition(self.t, self.state, new, reason))
+            tr = Transition(self.t, self.state, new, reason)
+            self.history.append(tr)
             self.state = new
             self.reason = reason
+            if self.on_transition is not None:
+                self.on_transition(tr)
 
     # --- inputs -----------------------------------------------------------------------------
     def configured(self) -> None:
@@ -89,3 +100,14 @@ class SafetyLatch:
     @property
     def latched(self) -> bool:
         return self.state in (State.FAULT, State.ESTOP)
+
+
+def frame_problem(frame, monitors) -> Optional[str]:
+    """Why a sensor frame does not allow leaving INIT or a latched state: the e-stop pressed,
+    or what ``monitors.sensors`` finds (a limit, a Hall diagnostic zone, strain at a rail,
+    non-finite values). None when the e-stop is released and the sensors are plausible: the
+    conditions of :meth:`SafetyLatch.reset`, shared by the daemon's configure and
+    ``coopbeam-rt reset``."""
+    if frame.estop:
+        return "e-stop pressed"
+    return monitors.sensors(frame)

@@ -23,7 +23,8 @@ __all__ = ["COMMANDS", "UserError", "build_parser", "main"]
 
 PROG = "coopbeam-rt"
 
-COMMANDS: tuple[str, ...] = ("check_config", "simulate", "reproduce", "run", "demo", "io", "safe_outputs", "emulator")
+COMMANDS: tuple[str, ...] = ("check_config", "simulate", "reproduce", "run", "demo", "io", "safe_outputs", "reset",
+                             "emulator")
 
 
 def build_parser() -> argparse.ArgumentParser:

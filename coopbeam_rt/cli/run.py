@@ -28,7 +28,10 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
     p.add_argument("--clock", choices=("lockstep", "wall"), default=None,
                    help="lockstep: virtual time, as fast as possible (sim only; the default for sim); "
                    "wall: absolute deadlines on the monotonic clock (the default for ni)")
-    p.add_argument("--rate", type=positive_float, default=None, metavar="HZ", help="loop rate (default 1/dt_s)")
+    p.add_argument("--rate", type=positive_float, default=None, metavar="HZ",
+                   help="loop rate (default: 100 Hz with --backend ni, the USB rig's documented "
+                   "rate, which allows at most ~409 Hz (docs/daemon.md); 1/simulation.dt_s with "
+                   "--backend sim)")
     p.add_argument("--approach", type=float, default=1.0, metavar="S",
                    help="seconds to move from the measured pose to the trajectory's start")
     p.add_argument("--overrun", choices=("skip", "catch_up"), default="skip")
@@ -46,9 +49,16 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser("run", help="run the controller daemon",
                               description="Configure the rig (HAL open, sensors plausible, e-stop "
-                              "released), approach the trajectory's start smoothly, track it with "
-                              "per-manipulator FATAC + VFC, ramp down, write the run summary.")
+                              "released, joints inside their ranges, the planned motion reachable, no "
+                              "FAULT/ESTOP latched by an earlier run), approach the trajectory's start "
+                              "smoothly, track it with per-manipulator FATAC + VFC, ramp down, write the "
+                              "run summary. Exit 0: STOPPED; 2: refused to start (nothing moved) or a "
+                              "user error; 3: FAULT or ESTOP.")
     add_run_arguments(p, None)
+    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                   help="persist a latched FAULT/ESTOP as DIR/latched.json and refuse to start while "
+                   "it exists (clear it with `coopbeam-rt reset`); default: $STATE_DIRECTORY (set by "
+                   "systemd's StateDirectory=), else none: nothing is persisted")
     p.set_defaults(func=run)
 
 
@@ -59,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
 def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     from coopbeam_rt.configuration import load_config
     from coopbeam_rt.daemon import Daemon, RunOptions, install_signal_handlers, write_run
+    from coopbeam_rt.latch_store import default_state_dir
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = load_config(args.config)
@@ -70,7 +81,9 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     opts = RunOptions(config=args.config, backend=args.backend, daq=args.daq, duration=args.duration,
                       trajectory=args.trajectory, clock=clock, rate_hz=args.rate,
                       approach_s=args.approach, overrun=args.overrun, out_dir=args.out,
-                      telemetry=args.telemetry, seed=args.seed, cpus=args.cpus)
+                      telemetry=args.telemetry, seed=args.seed, cpus=args.cpus,
+                      # run only: a demo never persists (it has no --state-dir)
+                      state_dir=(args.state_dir or default_state_dir()) if hasattr(args, "state_dir") else None)
     daemon = Daemon(opts, cfg)
     install_signal_handlers(daemon)
     summary = daemon.run()
@@ -80,6 +93,8 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     else:
         print(json.dumps(summary, indent=2))
     print(f"run written to {out}", file=sys.stderr)
+    if summary["refused"]:  # nothing moved: a user error (exit 2), not a fault
+        raise UserError(summary["refused"])
     return 0 if summary["final_state"] == "STOPPED" else 3
 
 

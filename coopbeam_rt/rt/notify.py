@@ -16,6 +16,7 @@ The daemon's use (systemd/coopbeam-rt.service is ``Type=notify`` with ``Watchdog
         ...
         pinger.poll(now)                               # WATCHDOG=1 when due: one comparison
     notifier.stopping(status="STOPPING")
+    call_pinging(pinger, telemetry.stop)               # shutdown waits keep pinging
 
 Outside systemd (``NOTIFY_SOCKET`` unset) every call is a no-op that returns False. Sends never
 block and never raise: a full socket queue or a vanished receiver is counted in ``dropped``
@@ -27,10 +28,13 @@ from __future__ import annotations
 import logging
 import os
 import socket
-from collections.abc import Mapping
-from typing import Optional, Union
+import threading
+from collections.abc import Callable, Mapping
+from typing import Optional, TypeVar, Union
 
-__all__ = ["Notifier", "WatchdogPinger", "notifier_from_environment", "watchdog_usec"]
+__all__ = ["Notifier", "WatchdogPinger", "call_pinging", "notifier_from_environment", "watchdog_usec"]
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -194,3 +198,41 @@ class WatchdogPinger:
             return False
         self._next = now + self.interval_s  # type: ignore[operator]
         return self.notifier.watchdog()
+
+    def ping(self) -> bool:
+        """WATCHDOG=1 now, whatever the schedule (outside the loop, where there is no loop
+        time to poll with: configure, shutdown). True when a ping was sent."""
+        if not self.active:
+            return False
+        return self.notifier.watchdog()
+
+
+def call_pinging(pinger: WatchdogPinger, fn: Callable[..., T], *args, **kwargs) -> T:
+    """``fn(*args, **kwargs)``, pinging the watchdog every ``pinger.interval_s`` while it runs.
+
+    The loop's pings stop with the loop, but shutdown can wait much longer than WatchdogSec
+    (the telemetry process drains and finalises its recording; a remote HAL closes over the
+    network): systemd would abort the daemon before its summary is written. So the work runs
+    in a helper thread and this thread joins it in slices, pinging between them. Returns what
+    ``fn`` returns and re-raises what it raises. Without a watchdog it is a plain call.
+    """
+    if not pinger.active:
+        return fn(*args, **kwargs)
+    box: dict = {}
+
+    def work() -> None:
+        try:
+            box["value"] = fn(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = exc
+
+    th = threading.Thread(target=work, name=f"pinging-{getattr(fn, '__name__', 'call')}", daemon=True)
+    th.start()
+    while True:
+        pinger.ping()
+        th.join(pinger.interval_s)
+        if not th.is_alive():
+            break
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
