@@ -316,9 +316,8 @@ class Daemon:
             self._configure()
             self.hal.activate()
             self._loop()
-        except StartRefused as exc:
+        except StartRefused as exc:  # the caller reports it (the CLI: exit 2 with the message)
             self.refused = str(exc)
-            log.error("%s", exc)
         except HalError as exc:
             self._fault(str(exc))
         except Exception as exc:  # noqa: BLE001 - a bug must still end safe, latched and summarised
@@ -386,16 +385,16 @@ class Daemon:
                 log.exception("the fault tick's telemetry row")
 
     def _shutdown(self) -> None:
-        """Every exit path: the HAL closed (safe outputs, then the tasks), STOPPING=1 if the
-        controlled stop did not send it, then the telemetry drain; the watchdog pinged
-        throughout (after STOPPING=1 systemd bounds the rest by TimeoutStopSec)."""
+        """Every exit path: STOPPING=1 if the controlled stop did not send it (systemd bounds
+        the rest by TimeoutStopSec), the HAL closed (safe outputs, then the tasks), then the
+        telemetry drain; the watchdog pinged while each of them waits."""
         from coopbeam_rt.rt.notify import call_pinging
 
-        call_pinging(self.pinger, self.hal.close)  # never raises
         if not self._stopping_sent:
             why = self.refused or (f"{self.latch.state.name}: {self.latch.reason}" if self.latch.reason
                                    else self.latch.state.name)
             self._notify_stopping(f"shutting down after {why}")
+        call_pinging(self.pinger, self.hal.close)  # never raises
         self.telemetry_stats = None
         if self.ring is not None:
             self.telemetry_stats = self.ring.stats()

@@ -151,3 +151,50 @@ def test_sends_never_block_nor_raise(receiver, tmp_path):
     assert not all(results) and n.dropped == results.count(False) and n.last_error
     gone = Notifier(str(tmp_path / "no-such-socket"))
     assert not gone.ready() and gone.dropped == 1
+
+
+def test_ping_sends_now_whatever_the_schedule(receiver):
+    path, s = receiver
+    p = WatchdogPinger(notifier_from_environment({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"}))
+    assert p.poll(100.0)  # the loop's ping: the next is due at 101
+    assert p.ping() and p.ping()  # outside the loop: sent at once
+    assert [recv(s)[0] for _ in range(3)] == ["WATCHDOG=1"] * 3
+    assert not p.poll(100.5)  # the loop's schedule is unchanged
+    assert not WatchdogPinger(notifier_from_environment({"NOTIFY_SOCKET": path})).ping()  # no watchdog
+
+
+def test_call_pinging_keeps_pinging_while_a_slow_call_runs(receiver):
+    """A shutdown wait longer than the watchdog period (the telemetry drain): WATCHDOG=1 keeps
+    coming every interval, and the call's result and exceptions come back to the caller."""
+    import threading
+
+    from coopbeam_rt.rt.notify import call_pinging
+
+    path, s = receiver
+    p = WatchdogPinger(notifier_from_environment({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000"}))
+    threads = []
+
+    def slow(x, *, y):
+        threads.append(threading.current_thread())
+        time.sleep(0.32)
+        return x + y
+
+    assert call_pinging(p, slow, 1, y=2) == 3
+    assert threads[0] is not threading.main_thread()
+    s.settimeout(0.2)
+    pings = []
+    try:
+        while True:
+            pings.append(recv(s)[0])
+    except socket.timeout:
+        pass
+    assert pings == ["WATCHDOG=1"] * len(pings) and 3 <= len(pings) <= 9  # one per 0.05 s over 0.32 s
+
+    def fails():
+        raise KeyError("gone")
+
+    with pytest.raises(KeyError, match="gone"):
+        call_pinging(p, fails)
+    # without a watchdog: a plain call in this thread
+    off = WatchdogPinger(notifier_from_environment({}))
+    assert call_pinging(off, lambda: threading.current_thread()) is threading.current_thread()

@@ -167,6 +167,39 @@ def test_exec_lines_parse_with_the_cli(unit):
         assert build_parser().parse_args(full).func is safe_outputs.run
 
 
+def test_the_unit_runs_the_usb_rig_at_its_rate_and_an_override_wins(unit):
+    """--backend ni defaults to 100 Hz anyway; the unit says it explicitly, and a --rate in
+    COOPBEAM_RT_RUN_ARGS (after it on the line) overrides it."""
+    from coopbeam_rt.cli import build_parser
+    from coopbeam_rt.daemon import NI_RATE_HZ
+
+    env = environment(unit)
+    start = expand(one(unit, "ExecStart"), env)
+    assert float(start[start.index("--rate") + 1]) == NI_RATE_HZ == 100.0
+    assert build_parser().parse_args(start[2:]).rate == 100.0
+    faster = expand(one(unit, "ExecStart"), {**env, "COOPBEAM_RT_RUN_ARGS": "--rate 200"})
+    assert build_parser().parse_args(faster[2:]).rate == 200.0
+    # the StateDirectory's $STATE_DIRECTORY is where a latched FAULT/ESTOP is kept
+    assert build_parser().parse_args(start[2:]).state_dir is None  # so the daemon takes it from the environment
+
+
+def _seconds(value: str) -> float:
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)(s|min)?", value)
+    assert m, value
+    return float(m.group(1)) * (60.0 if m.group(2) == "min" else 1.0)
+
+
+def test_timeout_stop_covers_the_worst_case_shutdown(unit):
+    """From STOPPING=1 or SIGTERM to exit: the ramp, the HAL close, the telemetry drain and its
+    escalation, the summary. A shorter TimeoutStopSec would SIGKILL the daemon before it wrote
+    summary.json (and before a latched fault reached the state directory's record)."""
+    from coopbeam_rt.daemon import Daemon, RunOptions
+
+    budget = Daemon.worst_case_shutdown_s(RunOptions(Path("rig.yaml")))
+    assert budget > 15.0  # the telemetry drain alone can take 15 s
+    assert _seconds(one(unit, "TimeoutStopSec")) >= budget + 5.0
+
+
 def test_realtime_rights_without_root(unit):
     assert one(unit, "User") not in ("", "root", "0")
     assert int(one(unit, "LimitRTPRIO")) >= DEFAULT_PRIORITY
