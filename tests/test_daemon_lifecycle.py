@@ -285,16 +285,18 @@ def first(msgs: list[str], pred, after: int = -1) -> int:
 
 
 def test_systemd_hears_every_transition_in_order(tmp_path, notify_socket):
-    d = Daemon(RunOptions(RIG, **SHORT, out_dir=tmp_path))
+    # on the wall clock, as under systemd: the pings are paced in real time (a lockstep run
+    # would burst them faster than the socket's ~10-datagram queue is drained)
+    d = Daemon(RunOptions(RIG, **SHORT, clock="wall", rate_hz=200.0, realtime=False, out_dir=tmp_path))
     assert "NOTIFY_SOCKET" not in os.environ  # taken, so the telemetry process cannot speak
     s = d.run()
-    assert s["final_state"] == "STOPPED"
+    assert s["final_state"] == "STOPPED", s["faults"]
     msgs = received(notify_socket)
-    ready = first(msgs, lambda m: m.startswith("READY=1\nSTATUS=READY at 1000 Hz (sim)"))
-    running = first(msgs, lambda m: m == "STATUS=RUNNING at 1000 Hz (sim)", ready)
+    ready = first(msgs, lambda m: m.startswith("READY=1\nSTATUS=READY at 200 Hz (sim)"))
+    running = first(msgs, lambda m: m == "STATUS=RUNNING at 200 Hz (sim)", ready)
     ping = first(msgs, lambda m: m == "WATCHDOG=1", running)
-    stopping = first(msgs, lambda m: m == "STOPPING=1\nSTATUS=STOPPING at 1000 Hz (sim): trajectory complete", ping)
-    stopped = first(msgs, lambda m: m == "STATUS=STOPPED at 1000 Hz (sim): ramp complete", stopping)
+    stopping = first(msgs, lambda m: m == "STOPPING=1\nSTATUS=STOPPING at 200 Hz (sim): trajectory complete", ping)
+    stopped = first(msgs, lambda m: m == "STATUS=STOPPED at 200 Hz (sim): ramp complete", stopping)
     assert ready < running < ping < stopping < stopped
     assert sum(m.startswith("STOPPING=1") for m in msgs) == 1
     assert sum(m == "WATCHDOG=1" for m in msgs[running:stopping]) >= 5  # 0.5 s of loop at 0.05 s
