@@ -272,8 +272,9 @@ class Daemon:
         row[i["state"]] = int(self.latch.state)
         self.ring.write()
 
-    def _event(self, text: str, state: State = State.RUNNING, t: Optional[float] = None) -> None:
-        """One event into the ring: the consumer logs it to /events (FAULT/ESTOP as errors)."""
+    def _event(self, text: str, state: Optional[State] = None, t: Optional[float] = None) -> None:
+        """One event into the ring (``state``: the one entered); the consumer logs it to /events,
+        FAULT/ESTOP as errors."""
         if self.telemetry is not None:
             from coopbeam_rt.telemetry import EventCode, Level
 
