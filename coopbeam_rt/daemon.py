@@ -167,6 +167,8 @@ class Daemon:
         self.cmd = Command()
         self.rig = None
         self.hal = self._open_hal()
+        if opts.clock == "lockstep":  # frame.t and the limits' debounce on the loop's virtual time
+            self.hal.clock = self._tick_time
         self._stop_requested: Optional[str] = None
         self.refused: Optional[str] = None  # why configure refused to start (StartRefused)
         self._t = 0.0  # the loop's time of the present tick
@@ -272,6 +274,12 @@ class Daemon:
         row[i["state"]] = int(self.latch.state)
         self.ring.write()
 
+    def _stall_reason(self, t_io: float, what: str) -> str:
+        return f"I/O stall: the HAL {what} took {1e3 * t_io:.1f} ms (limit {1e3 * self.opts.io_stall_s:.0f} ms)"
+
+    def _tick_time(self) -> float:
+        return self._t
+
     def _event(self, text: str, state: Optional[State] = None, t: Optional[float] = None) -> None:
         """One event into the ring (``state``: the one entered); the consumer logs it to /events,
         FAULT/ESTOP as errors."""
@@ -315,8 +323,11 @@ class Daemon:
             self._start_telemetry()
             self.hal.configure()  # the safe levels on every output first
             self._configure()
-            self.hal.activate()
-            self._loop()
+            if self._stop_requested:  # a signal during start-up: READY -> STOPPED, nothing moves
+                self.latch.stop(self._stop_requested)
+            else:
+                self.hal.activate()
+                self._loop()
         except StartRefused as exc:  # the caller reports it (the CLI: exit 2 with the message)
             self.refused = str(exc)
         except HalError as exc:
@@ -398,9 +409,11 @@ class Daemon:
         call_pinging(self.pinger, self.hal.close)  # never raises
         self.telemetry_stats = None
         if self.ring is not None:
-            self.telemetry_stats = self.ring.stats()
+            exit_code = None
             if self.telemetry is not None:
-                call_pinging(self.pinger, self.telemetry.stop, timeout_s=TELEMETRY_DRAIN_S)
+                exit_code = call_pinging(self.pinger, self.telemetry.stop, timeout_s=TELEMETRY_DRAIN_S)
+            # after the drain: what the consumer logged, not the backlog it had not yet read
+            self.telemetry_stats = {**self.ring.stats(), "consumer_exit_code": exit_code}
             self.ring.close()
 
     @staticmethod
@@ -450,6 +463,9 @@ class Daemon:
                 self._fault(str(exc))
                 break
             t_io = perf() - t0
+            if t_io > io_stall_s:  # a read that hung and still returned: its data is stale
+                self._fault(self._stall_reason(t_io, "read"))
+                break
             t1 = perf()
             stop = self._compute(t, frame, duration)
             if stop is not None:
@@ -466,8 +482,8 @@ class Daemon:
                 self._fault(str(exc))
                 break
             t_io += perf() - t2
-            if t_io > io_stall_s:  # a hung driver call that still returned: stop before the next
-                self._fault(f"I/O stall: the HAL round took {1e3 * t_io:.1f} ms (limit {1e3 * io_stall_s:.0f} ms)")
+            if t_io > io_stall_s:  # a write that hung (or a slow read + write): stop before the next
+                self._fault(self._stall_reason(t_io, "round"))
                 break
             if rig_step is not None:  # the in-process emulator advances one period (wall clock)
                 t3 = perf()

@@ -100,9 +100,6 @@ def test_estop_pressed_at_start_refuses_to_start(tmp_path):
 
 # --- the faults of item 6 --------------------------------------------------------------------
 
-PACE_S = 1e-3  # limits: wall time per tick >= the period, as on the rig (see the xfail below)
-
-
 @pytest.mark.parametrize("fault, reason, max_ticks", [
     # the limits' 2 ms debounce is 2 ticks
     ({"kind": "limit_stuck", "manipulator": 1, "joint": 2, "end": "max", "state": "tripped"},
@@ -120,20 +117,11 @@ PACE_S = 1e-3  # limits: wall time per tick >= the period, as on the rig (see th
 ])
 def test_each_fault_ends_safe_with_its_reason(tmp_path, fault, reason, max_ticks):
     d = daemon(tmp_path, [{**fault, "at_s": T_FAULT}])
-
-    def pace(k, frame):
-        if k >= tick_of(d, T_FAULT):
-            time.sleep(PACE_S)
-
-    spy = HalSpy(d, on_read=pace if fault["kind"].startswith("limit") else None)
+    spy = HalSpy(d)
     s = d.run()
     assert_fault_safe(d, spy, s, "FAULT", reason, T_FAULT, max_ticks)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "hal.base.RigIO.read stamps frame.t with time.monotonic() even in lockstep, and the limits' "
-    "debounce (hal.sensors.LimitBank) counts that wall time: a 2 ms debounce spans 7-10 lockstep "
-    "ticks on a fast host and 1 tick on a slow one, instead of 2 ticks of the loop's clock"))
 def test_limit_debounce_spans_its_ticks_of_the_loop_clock(tmp_path):
     """With ticks that take 3 ms of wall time, a 2 ms debounce must still hold a limit trip for
     2 loop ticks (a 1-tick glitch must not trip it)."""
@@ -257,25 +245,26 @@ def test_overrun_watchdog_stops_the_rig(tmp_path):
 
 def test_an_io_stall_stops_the_rig_with_its_reason(tmp_path):
     """A HAL read that hangs for 20 periods and then returns: FAULT naming the stall on that very
-    tick, safe outputs (a read that never returns is the gRPC deadline's / DAQmx timeout's job,
+    tick, before anything is computed or written from the stale read, safe outputs (a read that never returns is the gRPC deadline's / DAQmx timeout's job,
     a HAL fault, and systemd's WatchdogSec's beyond that). The limit is 15 periods: this VM
     stalls a thread for 10-50 ms now and then (daemon.RunOptions.io_stall_s)."""
     d = daemon(tmp_path, duration=2.0, approach_s=0.2, clock="wall", rate_hz=500, realtime=False,
                io_stall_s=0.03)
     hang_tick = 58
+    hang_t = []
 
     def hangs_once(k, frame):
         if k == hang_tick:
+            hang_t.append(d.latch.t)  # the tick's scheduled time (set before its read)
             time.sleep(0.04)
 
     spy = HalSpy(d, on_read=hangs_once)
-    times = tick_times(d, spy)
     s = d.run()
     assert s["final_state"] == "FAULT"
-    assert any(f.startswith("I/O stall") for f in s["faults"]), s["faults"]
+    assert any(f.startswith("I/O stall: the HAL read") for f in s["faults"]), s["faults"]
     assert spy.last_tick == hang_tick
-    assert latched(s)["t"] == times[hang_tick]
-    spy.assert_outputs_safe_from(hang_tick, write_on_k=True)  # the round's time: after the write
+    assert latched(s)["t"] == hang_t[0]
+    spy.assert_outputs_safe_from(hang_tick)  # the stale read is never acted on: no write
     spy.assert_pins_safe_before_close()
     assert_summary_on_disk(d, s, "FAULT", "I/O stall")
 

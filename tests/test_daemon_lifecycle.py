@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from notify_receiver import Receiver
 
 from coopbeam_rt.cli import build_parser, main
 from coopbeam_rt.configuration import load_config
@@ -235,36 +235,6 @@ def test_no_drive_command_reaches_the_hal_once_the_latch_disables_outputs(tmp_pa
 
 
 # --- 6. systemd notifications through a real socket --------------------------------------------
-class Receiver:
-    """systemd's side: a bound AF_UNIX datagram socket, drained by a thread while the daemon
-    runs (the kernel queues only ~10 datagrams per socket: net.unix.max_dgram_qlen)."""
-
-    def __init__(self, path: Path) -> None:
-        import threading
-
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.05)
-        self.messages: list[str] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._drain, daemon=True)
-        self._thread.start()
-
-    def _drain(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.messages.append(self.sock.recv(4096).decode())
-            except socket.timeout:
-                continue
-
-    def close(self) -> list[str]:
-        time.sleep(0.1)  # the last datagrams
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-        return self.messages
-
-
 @pytest.fixture()
 def notify_socket(tmp_path, monkeypatch):
     path = tmp_path / "notify"
@@ -431,3 +401,24 @@ def test_the_recording_logs_the_controlled_stop(tmp_path):
     assert [e for e in events if " -> " in e] == [
         "[STATE] INIT -> READY: configured", "[STATE] READY -> RUNNING: start",
         "[STATE] RUNNING -> STOPPING: trajectory complete", "[STATE] STOPPING -> STOPPED: ramp complete"]
+
+
+def test_a_stop_requested_during_start_up_stops_without_moving(tmp_path):
+    """A SIGTERM while the daemon configures (``request_stop`` before the loop): READY ->
+    STOPPED, the HAL never activated, no motor command, exit state STOPPED (the CLI keeps a
+    signal that arrives even earlier, while the config loads, and passes it on the same way)."""
+    d = Daemon(RunOptions(RIG, **SHORT, out_dir=tmp_path))
+    configure = d._configure
+
+    def configure_then_signal():
+        configure()
+        d.request_stop("signal SIGTERM")
+
+    d._configure = configure_then_signal
+    writes = []
+    d.hal.write = lambda cmd: writes.append(cmd.duty.copy())
+    s = d.run()
+    assert s["final_state"] == "STOPPED" and s["ticks"] == 0, s
+    assert [(t["from"], t["to"]) for t in s["transitions"]] == [("INIT", "READY"), ("READY", "STOPPED")]
+    assert s["transitions"][-1]["reason"] == "signal SIGTERM"
+    assert not writes and s["emulator_motor_voltages_after_close"] == [[0.0] * 3, [0.0] * 3]

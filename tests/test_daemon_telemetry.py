@@ -67,6 +67,9 @@ def test_every_entity_has_one_row_per_tick_at_the_tick_times(run):
     d, s, ents = run
     ticks = s["ticks"]
     assert s["telemetry"]["written"] == ticks and s["telemetry"]["dropped"] == 0
+    # read after the drain: everything logged, nothing left behind, the consumer exited cleanly
+    assert s["telemetry"]["rows_logged"] == ticks and s["telemetry"]["backlog"] == 0
+    assert s["telemetry"]["consumer_exit_code"] == 0
     t_ticks = np.arange(ticks) * d.dt
     for e in per_tick_entities():
         assert e in ents, f"missing entity {e}"
@@ -206,14 +209,12 @@ def test_a_fault_lands_in_the_event_log_at_error_level(fault_run):
     faults = [e for e in events(ents) if e[1].startswith("[FAULT]")]
     assert len(faults) == 1, faults
     t, text, level = faults[0]
-    assert text == f"[FAULT] FAULT: {s['faults'][0]}" and "limit max of arm 1 joint 2" in text
+    assert text == f"[FAULT] RUNNING -> FAULT: {s['faults'][0]}" and "limit max of arm 1 joint 2" in text
     assert level == "ERROR"
-    assert FAULT_AT_S - 0.002 <= t <= FAULT_AT_S + 0.01  # the 2 ms limit debounce, one tick early (below)
-    assert ents["/daemon/state"].t[-1] <= t + 1e-9  # the faulting tick writes no row (the loop breaks)
+    assert FAULT_AT_S <= t <= FAULT_AT_S + 0.003  # the 2 ms limit debounce: 2 ticks of the loop's clock
+    assert ents["/daemon/state"].t[-1] == pytest.approx(t, abs=1e-9)  # the faulting tick's own row
 
 
-@pytest.mark.xfail(strict=True, reason="Daemon._event stamps an event with the ring's staging-row time, "
-                   "i.e. the previous tick's (ring.event's default); passing t=self._t fixes it")
 def test_events_carry_the_time_of_the_tick_that_raised_them(run, fault_run):
     _, s, ents = run
     (stopping,) = [tr["t"] for tr in s["transitions"] if tr["to"] == "STOPPING"]
@@ -221,7 +222,7 @@ def test_events_carry_the_time_of_the_tick_that_raised_them(run, fault_run):
     (fault,) = [tr["t"] for tr in fs["transitions"] if tr["to"] == "FAULT"]
     by_text = {x: t for t, x, _ in events(ents) + events(fents)}
     assert by_text["[STATE] RUNNING -> STOPPING: trajectory complete"] == pytest.approx(stopping, abs=1e-9)
-    assert by_text[f"[FAULT] FAULT: {fs['faults'][0]}"] == pytest.approx(fault, abs=1e-9)
+    assert by_text[f"[FAULT] RUNNING -> FAULT: {fs['faults'][0]}"] == pytest.approx(fault, abs=1e-9)
 
 
 def test_killing_the_telemetry_process_does_not_stop_the_run(tmp_path):

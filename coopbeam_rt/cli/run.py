@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -71,6 +72,15 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     from coopbeam_rt.daemon import Daemon, RunOptions, install_signal_handlers, write_run
     from coopbeam_rt.latch_store import default_state_dir
 
+    # a SIGINT/SIGTERM while the config loads and the daemon is built is kept, not fatal: the
+    # daemon then stops before it moves (and still writes its summary)
+    early: list[str] = []
+
+    def keep(signum, _frame):
+        early.append(f"signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGINT, keep)
+    signal.signal(signal.SIGTERM, keep)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = load_config(args.config)
     if cfg.wiring is None or cfg.actuation is None:
@@ -86,6 +96,8 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
                       state_dir=(args.state_dir or default_state_dir()) if hasattr(args, "state_dir") else None)
     daemon = Daemon(opts, cfg)
     install_signal_handlers(daemon)
+    if early:
+        daemon.request_stop(early[0])
     summary = daemon.run()
     out = write_run(summary, opts, args.config, daemon.run_dir)
     if print_table:
