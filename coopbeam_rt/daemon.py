@@ -346,8 +346,8 @@ class Daemon:
 
     def _configure(self) -> None:
         """INIT -> READY, or a refusal before anything moves: a latch left by an earlier run,
-        measured joints outside their ranges, a planned pose out of reach (StartRefused); a
-        pressed e-stop or implausible sensors (HalError -> FAULT)."""
+        the e-stop pressed, measured joints outside their ranges, a planned pose out of reach
+        (StartRefused, exit 2); implausible sensors (HalError -> FAULT, latched)."""
         o = self.opts
         if self.latch_store is not None:
             rec = self.latch_store.load()
@@ -359,8 +359,10 @@ class Daemon:
                     f"--backend {o.backend}{daq} --state-dir {self.latch_store.state_dir}")
         frame = self._frame = self.hal.read()
         self.estimator.update(frame.q, frame.deflection)
+        if frame.estop:  # the operator's state, not a fault: nothing moved, nothing to latch
+            raise StartRefused("not starting: e-stop pressed (release it, then start again)")
         reason = self._plausible(frame)
-        if reason:
+        if reason:  # a sensor or wiring fault: latched, for an operator to look at
             raise HalError(f"not starting: {reason}")
         q = frame.q.tolist()
         problem = reachability.joints_outside(q, self.joint_ranges)

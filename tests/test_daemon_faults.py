@@ -92,8 +92,9 @@ def test_estop_pressed_at_start_refuses_to_start(tmp_path):
     d = daemon(tmp_path, [{"kind": "estop_open_wire", "device": "Dev1", "at_s": 0.0}])
     spy = HalSpy(d)
     s = d.run()
-    assert s["final_state"] != "RUNNING" and s["ticks"] == 0
-    assert any("e-stop" in f for f in s["faults"])
+    # refused (exit 2 from the CLI), not latched: nothing moved, and the e-stop is the operator's
+    assert s["final_state"] == "INIT" and s["ticks"] == 0 and not s["faults"], s
+    assert s["refused"] == "not starting: e-stop pressed (release it, then start again)"
     assert not spy.loop_calls() and not any(c.non_safe for c in spy.calls)  # never activated
     assert spy.relay_before_close and (spy.volts_before_close == 0.0).all()
 
@@ -300,3 +301,22 @@ def test_cli_run_writes_the_fault_and_its_reason_to_summary_json(tmp_path, fault
     assert reason in tr["reason"] and T_FAULT - EPS <= tr["t"] <= T_FAULT + EPS
     assert s["emulator_motor_voltages_after_close"] == [[0.0] * 3, [0.0] * 3]
     assert (run_dir / "config.yaml").read_text() == cfg.read_text()
+
+
+def test_cli_run_with_the_estop_pressed_at_start_exits_2_and_latches_nothing(tmp_path):
+    """A pressed e-stop at configure is a refusal (exit 2, the message on stderr), not a fault:
+    with a state directory in use, no latch is written (the next start, once released, runs)."""
+    data = yaml.safe_load(RIG.read_text())
+    data["wiring"]["emulation"]["faults"] = [{"kind": "estop_press", "at_s": 0.0}]
+    cfg = tmp_path / "rig-estop.yaml"
+    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    state = tmp_path / "state"
+    state.mkdir()
+    p = subprocess.run(
+        [sys.executable, "-m", "coopbeam_rt", "run", "--config", str(cfg), "--backend", "sim",
+         "--trajectory", "hold", "--duration", "0.3", "--telemetry", "off", "--out", str(tmp_path / "runs"),
+         "--state-dir", str(state)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "e-stop pressed (release it, then start again)" in p.stderr
+    assert not any(state.iterdir())  # no latched.json
