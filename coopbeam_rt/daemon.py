@@ -207,25 +207,21 @@ class Daemon:
         return loop, helpers or None
 
     def _open_hal(self):
+        """The HAL of ``opts.backend`` (hal.backends.open_backend); on ``sim`` also the in-process
+        emulated rig, with ``opts.faults`` scheduled in its config when given."""
+        from hal.backends import open_backend
+
         o = self.opts
-        if o.backend == "sim":
-            from hal.backends.sim import SimIO
-            from sim_rig.rig import EmulatedRig
+        emulator_cfg = None
+        if o.backend == "sim" and o.faults:
+            from coopbeam_rt.configuration import validate_config
 
-            cfg = self.cfg
-            if o.faults:
-                from coopbeam_rt.configuration import validate_config
-
-                data = cfg.model_dump(by_alias=True, exclude_none=True)
-                data["wiring"]["emulation"]["faults"] = list(o.faults)
-                cfg = validate_config(data, source=f"{o.config} + faults")
-            self.rig = EmulatedRig(cfg, seed=o.seed)
-            return SimIO(self.cfg, self.rig.system)
-        if o.backend == "ni":
-            from hal.backends.ni import NiIO
-
-            return NiIO(self.cfg, daq=o.daq)
-        raise ValueError(f"unknown backend {o.backend!r} (expected sim or ni)")
+            data = self.cfg.model_dump(by_alias=True, exclude_none=True)
+            data["wiring"]["emulation"]["faults"] = list(o.faults)
+            emulator_cfg = validate_config(data, source=f"{o.config} + faults")
+        hal, self.rig = open_backend(o.backend, self.cfg, daq=o.daq if o.backend == "ni" else None,
+                                     seed=o.seed, emulator_cfg=emulator_cfg)
+        return hal
 
     def request_stop(self, reason: str) -> None:
         """Safe to call from a signal handler: the loop ramps down on its next tick."""

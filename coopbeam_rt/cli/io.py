@@ -46,18 +46,18 @@ def _open(args):
     cfg = load_config(args.config)
     if cfg.wiring is None:
         raise UserError(f"{args.config}: no wiring section (the HAL needs the channel map)")
-    rig = runner = None
-    if args.backend == "sim":
-        from hal.backends.sim import SimIO
-        from sim_rig.rig import EmulatedRig, RealTimeRunner
+    from coopbeam_rt.cli.safe_outputs import open_hal
+    from hal.backends import BackendUnavailable
 
-        rig = EmulatedRig(cfg)
-        io = SimIO(cfg, rig.system)
+    try:
+        io, rig = open_hal(cfg, args)
+    except BackendUnavailable as exc:  # nidaqmx not installed: say so, no traceback
+        raise UserError(str(exc)) from exc
+    runner = None
+    if rig is not None:  # the in-process emulator, paced to the wall clock
+        from sim_rig.rig import RealTimeRunner
+
         runner = RealTimeRunner(rig)
-    else:
-        from hal.backends.ni import NiIO
-
-        io = NiIO(cfg, daq=args.daq)
     return cfg, io, runner
 
 

@@ -73,21 +73,23 @@ def run(args: argparse.Namespace) -> int:
 def _read_once(cfg, args: argparse.Namespace):
     """(one sensor frame, None), or (None, why it could not be read). The HAL only ever writes
     the safe levels here: configure puts them on every output, close writes them again."""
-    from coopbeam_rt.cli.safe_outputs import _BackendUnavailable, _one_line, _open_backend
+    from coopbeam_rt.cli.safe_outputs import open_hal
+    from coopbeam_rt.errors import first_line
+    from hal.backends import BackendUnavailable
 
     try:
-        io, _rig = _open_backend(cfg, args)
-    except _BackendUnavailable as exc:
+        io, _rig = open_hal(cfg, args)
+    except BackendUnavailable as exc:
         return None, str(exc)
     except UserError:
         raise
     except Exception as exc:  # noqa: BLE001 - e.g. the NI driver library missing
-        return None, f"{args.backend} backend: {_one_line(exc)}"
+        return None, f"{args.backend} backend: {first_line(exc)}"
     try:
         io.configure()
         return io.read(), None
     except Exception as exc:  # noqa: BLE001 - a device that cannot be read is a reason not to reset
-        return None, f"the sensors could not be read: {_one_line(exc)}"
+        return None, f"the sensors could not be read: {first_line(exc)}"
     finally:
         io.close()
 

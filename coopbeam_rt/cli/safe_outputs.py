@@ -27,17 +27,16 @@ daemon left running. On the rig, use ``--backend ni`` (the local NI-DAQmx driver
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Optional
 
-from coopbeam_rt.errors import UserError
+from coopbeam_rt.errors import UserError, first_line
+from hal.backends import BackendUnavailable
 
 PROG = "coopbeam-rt"
-GRPC_URL = re.compile(r"^grpc://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>[0-9]{1,5})/?$")
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -101,33 +100,16 @@ class DeviceResult:
 # ---------------------------------------------------------------------------------------------
 
 
-def _open_backend(cfg, args: argparse.Namespace) -> tuple[Any, Any]:
-    """(RigIO, emulated rig or None). Raises UserError for an unusable choice."""
-    if args.backend == "sim":
-        if args.daq is not None:
-            raise UserError("--daq applies to --backend ni only (the sim backend runs the emulated "
-                            "rig in this process)")
-        from hal.backends.sim import SimIO
-        from sim_rig.rig import EmulatedRig
+def open_hal(cfg, args: argparse.Namespace) -> tuple[Any, Any]:
+    """(RigIO, emulated rig or None) for ``--backend``/``--daq`` (hal.backends.open_backend):
+    a bad choice is a UserError (exit 2); BackendUnavailable when nidaqmx is missing. Shared by
+    the commands that open the DAQs outside the daemon (``safe-outputs``, ``reset``)."""
+    from hal.backends import open_backend
 
-        rig = EmulatedRig(cfg)
-        return SimIO(cfg, rig.system), rig
-    if args.daq is not None and not _valid_daq(args.daq):
-        raise UserError(f"--daq {args.daq!r}: expected grpc://HOST:PORT (e.g. grpc://localhost:31763)")
-    try:  # lazily: the NI backend (and nidaqmx) load only when asked for
-        from hal.backends.ni import NiIO
-    except ImportError as exc:
-        raise _BackendUnavailable(f"the ni backend cannot be loaded: {exc}") from exc
-    return NiIO(cfg, daq=args.daq), None
-
-
-def _valid_daq(url: str) -> bool:
-    m = GRPC_URL.match(url)
-    return m is not None and 0 < int(m["port"]) < 65536
-
-
-class _BackendUnavailable(Exception):
-    """The ni backend (or nidaqmx) is not installed: the outputs were not touched (exit 1)."""
+    try:
+        return open_backend(args.backend, cfg, daq=args.daq)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
 
 
 def _code_of(io, exc: BaseException) -> Optional[int]:
@@ -140,15 +122,6 @@ def _code_of(io, exc: BaseException) -> Optional[int]:
     if code is None and exc.__cause__ is not None:
         code = getattr(exc.__cause__, "error_code", None)
     return code
-
-
-def _one_line(exc: BaseException) -> str:
-    """The first meaningful line of a (DAQmx, often multi-line) error message."""
-    for line in str(exc).splitlines():
-        line = line.strip()
-        if line:
-            return line
-    return type(exc).__name__
 
 
 def _code_text(code: Optional[int], exc: BaseException) -> str:
@@ -210,7 +183,7 @@ def _device_by_device(io, attempts: int, delay: float) -> list[DeviceResult]:
             except Exception as exc:  # noqa: BLE001 - any backend failure: report, try again
                 tries = f", {attempts} tries" if attempts > 1 else ""
                 error = (f"{d.name}: outputs NOT made safe: {stage} failed "
-                         f"({_code_text(_code_of(io, exc), exc)}{tries}): {_one_line(exc)}")
+                         f"({_code_text(_code_of(io, exc), exc)}{tries}): {first_line(exc)}")
                 continue
             finally:
                 if dev is not None:
@@ -267,15 +240,15 @@ def run(args: argparse.Namespace) -> int:
     from hal.base import HalError
 
     try:
-        io, rig = _open_backend(cfg, args)
+        io, rig = open_hal(cfg, args)
     except UserError:
         raise
-    except _BackendUnavailable as exc:
+    except BackendUnavailable as exc:
         _error(f"{exc}: the outputs were NOT made safe")
         return 1
     except Exception as exc:  # noqa: BLE001 - e.g. the NI driver library missing
         code = exc.code if isinstance(exc, HalError) else getattr(exc, "error_code", None)
-        _error(f"{args.backend} backend: {_one_line(exc)} ({_code_text(code, exc)}): "
+        _error(f"{args.backend} backend: {first_line(exc)} ({_code_text(code, exc)}): "
                "the outputs were NOT made safe")
         return 1
     try:

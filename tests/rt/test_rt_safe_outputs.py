@@ -139,7 +139,7 @@ def test_after_a_killed_daemon_the_sim_path_stops_the_motors(monkeypatch, capsys
     for dev in daemon._io:  # kill -9: the driver clears the tasks, nobody writes the safe levels
         dev.close()
     assert (abs(rig.harness.drive()) > 1.0).sum() >= 4  # the MDDS10 motors keep running
-    monkeypatch.setattr(sim_rig.rig, "EmulatedRig", lambda cfg: rig)
+    monkeypatch.setattr(sim_rig.rig, "EmulatedRig", lambda cfg, **kw: rig)
     args = argparse.Namespace(config=str(RIG), backend="sim", daq=None, attempts=1, retry_delay=0.0)
     assert safe_outputs.run(args) == 0
     assert (rig.harness.drive() == 0.0).all()
