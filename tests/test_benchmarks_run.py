@@ -37,6 +37,10 @@ def test_bench_platform_counts_gaps():
     d = _run("bench_platform.py", "--seconds", "0.2")
     assert d["samples"] > 1000 and d["gap_max_us"] > 0
     assert d["gaps_over_20us"] >= d["gaps_over_50us"] >= d["gaps_over_250us"] >= 0
+    w = d["fixed_work"]  # the fixed work's spread: ordered percentiles, a ratio of at least 1
+    assert w["runs"] > 10 and w["iterations"] > 0
+    assert w["median_us"] <= w["p99_us"] <= w["p99_9_us"] <= w["max_us"]
+    assert w["p99_over_median"] == w["p99_us"] / w["median_us"] >= 1.0
 
 
 @pytest.mark.parametrize("script,args", [("bench_control.py", ("--steps", "50")),
