@@ -21,6 +21,7 @@ summary; shutdown keeps pinging systemd's watchdog while it waits.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -28,6 +29,7 @@ import os
 import shutil
 import signal
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -588,9 +590,37 @@ def write_run(summary: dict, opts: RunOptions, cfg_path: Path, d: Path) -> Path:
     return d
 
 
-def install_signal_handlers(daemon: Daemon) -> None:
+@contextlib.contextmanager
+def stop_on_signals(stop: Callable[[str], None]) -> Iterator[None]:
+    """For the block's duration SIGINT and SIGTERM call ``stop("signal NAME")`` instead of
+    ending the process (the loop then ramps down: exit 0); the previous handlers are put back
+    after it, so an in-process caller (a test, a notebook) keeps its own Ctrl-C."""
     def handler(signum, _frame):
-        daemon.request_stop(f"signal {signal.Signals(signum).name}")
+        stop(f"signal {signal.Signals(signum).name}")
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+
+class StopRelay:
+    """Where a signal's stop request goes: kept while the daemon is being built (a SIGTERM
+    during start-up must not kill the process unsummarised), handed to it once it exists."""
+
+    def __init__(self) -> None:
+        self.daemon: Optional[Daemon] = None
+        self.pending: Optional[str] = None
+
+    def __call__(self, reason: str) -> None:
+        if self.daemon is None:
+            self.pending = self.pending or reason
+        else:
+            self.daemon.request_stop(reason)
+
+    def attach(self, daemon: Daemon) -> None:
+        self.daemon = daemon
+        if self.pending:
+            daemon.request_stop(self.pending)

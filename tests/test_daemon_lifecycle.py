@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -71,7 +72,7 @@ def no_signal_handlers(monkeypatch):
     """The CLI in this process: leave pytest's SIGINT handling alone."""
     import coopbeam_rt.daemon as daemon
 
-    monkeypatch.setattr(daemon, "install_signal_handlers", lambda d: None)
+    monkeypatch.setattr(daemon, "stop_on_signals", lambda stop: contextlib.nullcontext())
 
 
 def cli(*argv: str) -> int:
@@ -422,3 +423,27 @@ def test_a_stop_requested_during_start_up_stops_without_moving(tmp_path):
     assert [(t["from"], t["to"]) for t in s["transitions"]] == [("INIT", "READY"), ("READY", "STOPPED")]
     assert s["transitions"][-1]["reason"] == "signal SIGTERM"
     assert not writes and s["emulator_motor_voltages_after_close"] == [[0.0] * 3, [0.0] * 3]
+
+
+def test_the_cli_puts_the_callers_signal_handlers_back():
+    """In process (as the CLI tests run it) the run's SIGINT/SIGTERM handlers last only for the
+    run: afterwards, and after a user error too, Ctrl-C is the caller's again."""
+    import signal
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    assert cli("run", "--config", "/nonexistent.yaml") == 2
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_a_signal_while_the_daemon_is_built_reaches_it(tmp_path):
+    """StopRelay keeps a stop that arrives before the daemon exists and hands it over."""
+    from coopbeam_rt.daemon import StopRelay
+
+    relay = StopRelay()
+    relay("signal SIGTERM")
+    relay("signal SIGINT")  # the first reason is kept
+    d = Daemon(RunOptions(RIG, **SHORT, out_dir=tmp_path))
+    relay.attach(d)
+    s = d.run()
+    assert s["final_state"] == "STOPPED" and s["ticks"] == 0
+    assert s["transitions"][-1]["reason"] == "signal SIGTERM"

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 from pathlib import Path
 
@@ -69,36 +68,30 @@ def run(args: argparse.Namespace) -> int:
 
 def execute(args: argparse.Namespace, print_table: bool = False) -> int:
     from coopbeam_rt.configuration import load_config
-    from coopbeam_rt.daemon import Daemon, RunOptions, install_signal_handlers, write_run
+    from coopbeam_rt import daemon as daemon_mod
+    from coopbeam_rt.daemon import Daemon, RunOptions, StopRelay, write_run
     from coopbeam_rt.latch_store import default_state_dir
 
     # a SIGINT/SIGTERM while the config loads and the daemon is built is kept, not fatal: the
     # daemon then stops before it moves (and still writes its summary)
-    early: list[str] = []
-
-    def keep(signum, _frame):
-        early.append(f"signal {signal.Signals(signum).name}")
-
-    signal.signal(signal.SIGINT, keep)
-    signal.signal(signal.SIGTERM, keep)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = load_config(args.config)
-    if cfg.wiring is None or cfg.actuation is None:
-        raise UserError(f"{args.config}: the daemon needs wiring and actuation sections (see config/rig.yaml)")
-    clock = args.clock or ("lockstep" if args.backend == "sim" else "wall")
-    if clock == "lockstep" and args.backend != "sim":
-        raise UserError("--clock lockstep needs --backend sim (real hardware runs on the wall clock)")
-    opts = RunOptions(config=args.config, backend=args.backend, daq=args.daq, duration=args.duration,
-                      trajectory=args.trajectory, clock=clock, rate_hz=args.rate,
-                      approach_s=args.approach, overrun=args.overrun, out_dir=args.out,
-                      telemetry=args.telemetry, seed=args.seed, cpus=args.cpus,
-                      # run only: a demo never persists (it has no --state-dir)
-                      state_dir=(args.state_dir or default_state_dir()) if hasattr(args, "state_dir") else None)
-    daemon = Daemon(opts, cfg)
-    install_signal_handlers(daemon)
-    if early:
-        daemon.request_stop(early[0])
-    summary = daemon.run()
+    relay = StopRelay()
+    with daemon_mod.stop_on_signals(relay):
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+        cfg = load_config(args.config)
+        if cfg.wiring is None or cfg.actuation is None:
+            raise UserError(f"{args.config}: the daemon needs wiring and actuation sections (see config/rig.yaml)")
+        clock = args.clock or ("lockstep" if args.backend == "sim" else "wall")
+        if clock == "lockstep" and args.backend != "sim":
+            raise UserError("--clock lockstep needs --backend sim (real hardware runs on the wall clock)")
+        opts = RunOptions(config=args.config, backend=args.backend, daq=args.daq, duration=args.duration,
+                          trajectory=args.trajectory, clock=clock, rate_hz=args.rate,
+                          approach_s=args.approach, overrun=args.overrun, out_dir=args.out,
+                          telemetry=args.telemetry, seed=args.seed, cpus=args.cpus,
+                          # run only: a demo never persists (it has no --state-dir)
+                          state_dir=(args.state_dir or default_state_dir()) if hasattr(args, "state_dir") else None)
+        daemon = Daemon(opts, cfg)
+        relay.attach(daemon)
+        summary = daemon.run()
     out = write_run(summary, opts, args.config, daemon.run_dir)
     if print_table:
         _table(summary)
