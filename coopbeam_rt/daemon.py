@@ -29,7 +29,7 @@ import os
 import shutil
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -45,7 +45,7 @@ from coopbeam_rt.latch_store import LatchStore
 from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
 from coopbeam_rt.run_metrics import RunMetrics
-from coopbeam_rt.safety import SafetyLatch, State, Transition, frame_problem
+from coopbeam_rt.safety import SafetyLatch, State, Transition
 from hal.base import HalError
 from hal.frame import Command
 
@@ -106,7 +106,7 @@ def default_period_s(backend: str, cfg: RigConfig) -> float:
     return 1.0 / NI_RATE_HZ if backend == "ni" else cfg.simulation.dt_s
 
 
-def make_trajectory(cfg: RigConfig, kind: str, start: np.ndarray, approach_s: float):
+def make_trajectory(cfg: RigConfig, kind: str, start: Sequence[float], approach_s: float) -> "_Approach":
     """X_d(t): a quintic approach from the measured ``start`` to the trajectory's start, then
     the trajectory itself (time-shifted by the approach)."""
     if kind == "hold":
@@ -122,22 +122,22 @@ def make_trajectory(cfg: RigConfig, kind: str, start: np.ndarray, approach_s: fl
 
 @dataclass(frozen=True)
 class _Approach(traj._Sampled):
-    """A quintic from the measured start pose to the inner trajectory's start (at rest), then
-    the inner trajectory shifted by ``duration``."""
+    """A quintic from the measured start pose to the inner trajectory's start, at rest at both
+    ends (``Blended`` onto a ``Hold`` of that start), then the inner trajectory shifted by
+    ``duration``."""
 
     inner: traj.Trajectory
     start: tuple[float, float, float]
     duration: float
 
+    def __post_init__(self) -> None:
+        goal = traj.Hold(self.inner.sample_rows(0.0)[0])
+        object.__setattr__(self, "_blend", traj.Blended(goal, self.start, self.duration))
+
     def sample_rows(self, t: float) -> traj.Rows:
         if t >= self.duration:
             return self.inner.sample_rows(t - self.duration)
-        goal = self.inner.sample_rows(0.0)[0]
-        x0 = self.start
-        b, bd, bdd = traj.quintic(t / self.duration, self.duration)
-        d = [goal[k] - x0[k] for k in range(3)]
-        return (tuple(x0[k] + b * d[k] for k in range(3)), tuple(bd * v for v in d),
-                tuple(bdd * v for v in d))
+        return self._blend.sample_rows(t)
 
 
 class Daemon:
@@ -256,7 +256,7 @@ class Daemon:
         row[i["t"]] = t
         v["mid_des"][...] = x_des
         v["mid_act"][...] = self.estimator.midpoint_rows
-        np.subtract(v["mid_act"], x_des, out=v["err"])
+        np.subtract(v["mid_act"], v["mid_des"], out=v["err"])
         v["q"][...] = frame.q
         v["tau"][...] = self.controller.tau_rows
         v["duty"][...] = self.cmd.duty
@@ -356,17 +356,17 @@ class Daemon:
                     f"the e-stop, then clear it with: coopbeam-rt reset --config {o.config} "
                     f"--backend {o.backend}{daq} --state-dir {self.latch_store.state_dir}")
         frame = self._frame = self.hal.read()
-        self.estimator.update(frame.q, frame.deflection)
         if frame.estop:  # the operator's state, not a fault: nothing moved, nothing to latch
             raise StartRefused("not starting: e-stop pressed (release it, then start again)")
-        reason = self._plausible(frame)
+        q = frame.q.tolist()
+        reason = self.monitors.sensors(frame, q)  # with the e-stop: safety.frame_problem
         if reason:  # a sensor or wiring fault: latched, for an operator to look at
             raise HalError(f"not starting: {reason}")
-        q = frame.q.tolist()
+        self.estimator.update_rows(q, frame.deflection)
         problem = reachability.joints_outside(q, self.joint_ranges)
         if problem:
             raise StartRefused(f"not starting: {problem}")
-        start = self.estimator.midpoint.copy()
+        start = tuple(self.estimator.midpoint_rows)
         self.trajectory = make_trajectory(self.cfg, o.trajectory, start, o.approach_s)
         problem = reachability.first_unreachable(
             self.trajectory, self._duration(), self.params, self.joint_ranges, reachability.elbow_signs(q),
@@ -375,9 +375,6 @@ class Daemon:
             raise StartRefused(f"not starting: {problem} (the approach from the measured pose takes "
                                f"the first {o.approach_s:g} s)")
         self.latch.configured()  # -> READY=1
-
-    def _plausible(self, frame) -> Optional[str]:
-        return frame_problem(frame, self.monitors)
 
     def _fault(self, reason: str, estop: bool = False) -> None:
         """Safe outputs first, then latch (STATUS=, event, persisted latch: _on_transition),
@@ -524,7 +521,7 @@ class Daemon:
         if latch.state is State.STOPPING:
             self._ramp_t0 = t if self._ramp_t0 is None else self._ramp_t0
             xd_des = xdd_des = _ZERO3
-        tau = ctl.update(t, frame.q, None if self._prefused else est.joint_rates, x_des, xd_des, xdd_des,
+        tau = ctl.update(t, ql, None if self._prefused else est.joint_rate_rows, x_des, xd_des, xdd_des,
                          est.fusion.x[2], est.vdot, dt, prefused=self._prefused)
         duty = self.drive.duty_rows(tau, ctl.qd_des_rows)  # back-EMF fed forward on the reference
         if self._ramp_t0 is not None:

@@ -151,6 +151,12 @@ class Estimator:
         return np.array([self.fusion.arms[0].pose, self.fusion.arms[1].pose])
 
     @property
+    def joint_rate_rows(self) -> list[list[float]]:
+        """The filtered joint rates as rows (per arm 3 floats, rad/s; built per call)."""
+        r = self.qd._out_l
+        return [r[0:3], r[3:6]]
+
+    @property
     def joint_rates(self) -> np.ndarray:
         return self.qd.rate
 

@@ -31,9 +31,10 @@ Our changes for the rig (docs/rig-control.md has the reasons and the measurement
   measured, filtered rates instead cancels that damping with a delayed, noisy copy of it and
   the loop chatters (measured: 21 % saturation).
 
-All of ``step`` runs on plain floats except the FATACs' 7beta-wide products, which
+The loop's call, :meth:`CooperativeController.update`, runs on plain floats (rows in, torque
+rows out) except the FATACs' 7beta-wide products, which
 :class:`~coopbeam_rt.control.fatac_bank.FatacBank` does for both arms in one set of numpy calls;
-nothing allocates arrays per tick.
+:meth:`~CooperativeController.step` wraps it with arrays for analysis and tests.
 """
 
 from __future__ import annotations
@@ -111,6 +112,11 @@ def _min_norm_wrenches(theta: float, h: float, u0: float, u1: float, u2: float) 
     v0, v1, v2 = 0.5 * u0, 0.5 * u1, u2 / (2.0 * (1.0 + h * h))
     r1, r2 = _grasp_map(theta, h)
     return [*_mat_vec(r1, v0, v1, v2), *_mat_vec(r2, v0, v1, v2)]
+
+
+def _float_rows(*vectors) -> list[tuple[float, float, float]]:
+    """3-vectors (arrays, lists) as tuples of Python floats: what ``update`` takes."""
+    return [(float(v[0]), float(v[1]), float(v[2])) for v in vectors]
 
 
 def _mat_vec_t(m: list[float], v0: float, v1: float, v2: float) -> tuple[float, float, float]:
@@ -215,8 +221,8 @@ class MidpointFusion:
 
 class CooperativeController:
     """Both arms' FATACs (stepped together by a :class:`FatacBank`) plus the VFC, to joint
-    torques. The per-tick state is kept as plain floats; ``grasp``, ``grasp_des`` and the
-    like are numpy views of it built on request (telemetry and tests)."""
+    torques. The per-tick state is kept as plain floats; ``grasp``, ``grasp_des``, ``tau`` and
+    the like are numpy copies of it, built on request (telemetry, analysis and tests)."""
 
     def __init__(self, params: SystemParams, fatacs: tuple[Fatac, ...], vfc: VFC | None, *,
                  grasp_feedback: str = "ls", internal_free: bool = False, mode: str = "per_manipulator") -> None:
@@ -262,7 +268,7 @@ class CooperativeController:
         self._gdr = [[0.0] * 3 for _ in range(2)]
         self._gda = [[0.0] * 3 for _ in range(2)]
         self._w = [0.0] * 6
-        self._mid, self._mid_rate = [[0.0] * 3], [[0.0] * 3]  # the combined FATAC's inputs
+        self._mid, self._mid_rate = [self._midp], [self._midp_rate]  # the combined FATAC's inputs
 
     # numpy copies of the float state, for telemetry, analysis and tests
     grasp = property(lambda self: np.array(self._g), doc="the grasp poses the FATACs saw (2, 3)")
@@ -276,7 +282,6 @@ class CooperativeController:
                       doc="the joint rates of the desired motion (2, 3), rad/s")
     f_vfc = property(lambda self: np.array(self.f_vfc_rows), doc="the VFC's grasp wrenches (6,)")
     midpoint = property(lambda self: np.array(self._midp), doc="the fused midpoint pose (3,)")
-    midpoint_rate = property(lambda self: np.array(self._midp_rate), doc="its rate (3,)")
 
     @property
     def weight_norms(self) -> list[float]:
@@ -285,17 +290,17 @@ class CooperativeController:
 
     def grasp_targets(self, x_des: np.ndarray, xd_des: np.ndarray, xdd_des: np.ndarray):
         """[(g_i,d, g_i,d', g_i,d'')] for both grasps (allocates; for analysis and tests)."""
-        self._targets(x_des, xd_des, xdd_des)
+        self._targets(*_float_rows(x_des, xd_des, xdd_des))
         return [(np.array(self._gd[i]), np.array(self._gdr[i]), np.array(self._gda[i])) for i in range(2)]
 
     def _targets(self, x_des, xd_des, xdd_des) -> None:
         """The grasp targets g_i,d and their first two derivatives from X_d through the rigid
         beam (eq. 16): g_i = X + s_i h (cos th, sin th, 0) + (0, 0, offset_i), s_1 = -1, s_2 = +1,
         so g_i' = R_i X' with R_i = [[1, 0, -s_i h sin], [0, 1, s_i h cos], [0, 0, 1]] and
-        g_i'' = R_i X'' + R_i' X' (R_i' X' = -s_i h w^2 (cos, sin, 0)), written out."""
-        x, y, th = float(x_des[0]), float(x_des[1]), float(x_des[2])
-        vx, vy, w = float(xd_des[0]), float(xd_des[1]), float(xd_des[2])
-        ax, ay, al = float(xdd_des[0]), float(xdd_des[1]), float(xdd_des[2])
+        g_i'' = R_i X'' + R_i' X' (R_i' X' = -s_i h w^2 (cos, sin, 0)), written out. Floats in."""
+        x, y, th = x_des
+        vx, vy, w = xd_des
+        ax, ay, al = xdd_des
         h = self._h
         hs, hc = h * math.sin(th), h * math.cos(th)
         cen = w * w
@@ -315,22 +320,25 @@ class CooperativeController:
         ``fusion`` was already updated with these q, qd this tick (the daemon shares the
         estimator's, so the kinematics and the least-squares fit run once per tick; q and qd
         are then not read)."""
-        self.update(t, q, qd, x_des, xd_des, xdd_des, theta, vdot, dt, adapt, prefused)
+        ql = qdl = None
+        if not prefused or self.grasp_feedback == "per_arm":
+            ql, qdl = np.asarray(q, dtype=float).tolist(), np.asarray(qd, dtype=float).tolist()
+        self.update(t, ql, qdl, *_float_rows(x_des, xd_des, xdd_des), float(theta), float(vdot), dt,
+                    adapt, prefused)
         return self.tau
 
-    def update(self, t: float, q, qd, x_des, xd_des, xdd_des, theta: float, vdot: float, dt: float,
-               adapt: bool = True, prefused: bool = False) -> list:
-        """:meth:`step` for the loop: the torques as ``tau_rows`` (per arm 3 floats), no arrays."""
+    def update(self, t: float, ql: list | None, qdl: list | None, x_des, xd_des, xdd_des, theta: float,
+               vdot: float, dt: float, adapt: bool = True, prefused: bool = False) -> list:
+        """:meth:`step` for the loop, on floats: ``ql``, ``qdl`` the joint angles and rates as
+        rows (per arm 3 floats; not read when ``prefused``, except in ``per_arm`` mode), X_d and
+        its derivatives as 3 floats each. Returns the torques as ``tau_rows``."""
         self._targets(x_des, xd_des, xdd_des)
         arms = self._arms
         per_arm = self.grasp_feedback == "per_arm"
-        if not prefused or per_arm:
-            ql = np.asarray(q, dtype=float).tolist()
-            qdl = np.asarray(qd, dtype=float).tolist()
         if not prefused:
             arms[0].update(*ql[0])
             arms[1].update(*ql[1])
-        th_des = float(x_des[2])
+        th_des = x_des[2]
         if per_arm:
             for i in range(2):
                 a = arms[i]
@@ -345,7 +353,7 @@ class CooperativeController:
             x, y = fu.x[0], fu.x[1]
             th = _wrap_near(fu.x[2], th_des)
             xd0, xd1, xd2 = fu.xd
-            m, mr = self._midp, self._midp_rate
+            m, mr = self._midp, self._midp_rate  # also the combined FATAC's inputs (_mid)
             m[0], m[1], m[2] = x, y, th
             mr[0], mr[1], mr[2] = xd0, xd1, xd2
             hs, hc = self._h * math.sin(th), self._h * math.cos(th)
@@ -356,9 +364,6 @@ class CooperativeController:
                 gd[0], gd[1], gd[2] = xd0 - shs * xd2, xd1 + shc * xd2, xd2
         w = self._w
         if self.mode == "combined":
-            m0, mr0 = self._mid[0], self._mid_rate[0]
-            m0[0], m0[1], m0[2] = x, y, th
-            mr0[0], mr0[1], mr0[2] = xd0, xd1, xd2
             u = self.bank.step(t, self._mid, self._mid_rate, [x_des], [xd_des], [xdd_des], dt, adapt=adapt)[0]
             w[:] = _min_norm_wrenches(th, self._h, u[0], u[1], u[2])
         else:
