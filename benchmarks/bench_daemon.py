@@ -20,12 +20,12 @@ overruns, and the real-time set-up that was in force (SCHED_FIFO needs the privi
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import tempfile
 from pathlib import Path
 
 from coopbeam_rt.daemon import Daemon, RunOptions
+from coopbeam_rt.rt.realtime import collector_frozen
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,18 +78,12 @@ def main(argv=None) -> int:
             d = Daemon(opts)
             replay = Daemon(opts)
             _record_reads(d, frames)
-            # the collector as the wall-clock loop runs it (rt.realtime: frozen, off), so a
-            # collection pause of the lockstep emulator's garbage does not land in a tick
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-            try:
+            # the collector as the wall-clock loop runs it (frozen, off), so a collection pause
+            # of the lockstep emulator's garbage does not land in a tick
+            with collector_frozen():
                 s = d.run()
                 _replay_reads(replay, frames)
                 s["timing"]["compute_replayed"] = replay.run()["timing"]["compute"]
-            finally:
-                gc.enable()
-                gc.unfreeze()
         else:
             opts = RunOptions(a.config, backend=a.backend, daq=a.daq, trajectory="hold",
                               duration=a.seconds or 300.0, approach_s=0.5, clock="wall",

@@ -21,7 +21,6 @@ read p99 with the machine's load in mind.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import platform
@@ -37,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from coopbeam_rt.configuration import load_config  # noqa: E402
+from coopbeam_rt.rt.realtime import collector_frozen  # noqa: E402
 from hal.frame import Command  # noqa: E402
 
 TARGETS = {"sim": {"median_us": 20.0}, "ni": {"median_us": 4000.0, "p99_us": 6000.0}}
@@ -71,10 +71,7 @@ def _rounds(io, n: int, rate_hz: float, warmup: int = 200) -> np.ndarray:
     out = np.empty(n, dtype=np.int64)
     clock = time.perf_counter_ns
     period = int(1e9 / rate_hz) if rate_hz > 0 else 0
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
+    with collector_frozen():  # as in the loop
         nxt = clock()
         for k in range(n):
             _command(warmup + k, c)
@@ -89,9 +86,6 @@ def _rounds(io, n: int, rate_hz: float, warmup: int = 200) -> np.ndarray:
                     time.sleep(delay / 1e9)
                 else:
                     nxt = clock()
-    finally:
-        gc.enable()
-        gc.unfreeze()
     return out
 
 

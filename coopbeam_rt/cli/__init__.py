@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from coopbeam_rt import __version__
 from coopbeam_rt.errors import UserError
 
-__all__ = ["COMMANDS", "UserError", "build_parser", "main"]
+__all__ = ["COMMANDS", "PROG", "UserError", "build_parser", "main", "print_error"]
 
 PROG = "coopbeam-rt"
 
@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _print_error(message: str) -> None:
+def print_error(message: str) -> None:
+    """``coopbeam-rt: error: <line>`` on stderr for each line of ``message`` (every command)."""
     lines = message.splitlines() or ["(no message)"]
     for line in lines:
         print(f"{PROG}: error: {line}", file=sys.stderr)
@@ -63,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(func(args))
     except UserError as exc:
-        _print_error(str(exc))
+        print_error(str(exc))
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from coopbeam_rt.errors import UserError
+from hal.backends import BACKENDS
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -27,7 +28,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                         ("latency", "per-round latency of read-all + write-all and the rate it allows")):
         q = sub.add_parser(name, help=help_, description=help_)
         q.add_argument("--config", type=Path, required=True, metavar="FILE")
-        q.add_argument("--backend", choices=("sim", "ni"), default="sim")
+        q.add_argument("--backend", choices=BACKENDS, default="sim")
         q.add_argument("--daq", default=None, metavar="grpc://HOST:PORT")
         if name == "show":
             q.add_argument("--count", type=int, default=0, help="frames to show (0 = until Ctrl-C)")
@@ -46,7 +47,7 @@ def _open(args):
     cfg = load_config(args.config)
     if cfg.wiring is None:
         raise UserError(f"{args.config}: no wiring section (the HAL needs the channel map)")
-    from coopbeam_rt.cli.safe_outputs import open_hal
+    from coopbeam_rt.cli.hal_access import open_hal
     from hal.backends import BackendUnavailable
 
     try:

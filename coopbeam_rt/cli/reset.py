@@ -15,12 +15,11 @@ e-stop still pressed, a sensor, a device that cannot be read); 2 a user error.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from coopbeam_rt.cli import print_error
 from coopbeam_rt.errors import UserError
-
-PROG = "coopbeam-rt"
+from hal.backends import BACKENDS
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -31,7 +30,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         "so that the next run may start. Exit 0 cleared or nothing latched, 1 not cleared, 2 a "
         "user error.")
     p.add_argument("--config", type=Path, required=True, metavar="FILE", help="rig config (YAML)")
-    p.add_argument("--backend", choices=("sim", "ni"), default="ni",
+    p.add_argument("--backend", choices=BACKENDS, default="ni",
                    help="ni: the NI-DAQmx driver (default); sim: an in-process emulated rig")
     p.add_argument("--daq", metavar="grpc://HOST:PORT", default=None,
                    help="ni backend: reach the devices through an NI gRPC Device Server")
@@ -62,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     latch = SafetyLatch(state=State[rec.state] if rec.state in State.__members__ else State.FAULT,
                         reason=rec.reason)
     if frame is None or not latch.reset(estop_released=not frame.estop, sensors_plausible=problem is None):
-        _error(f"not reset: {problem or 'the record is not a FAULT/ESTOP latch'}; still latched: "
+        print_error(f"not reset: {problem or 'the record is not a FAULT/ESTOP latch'}; still latched: "
                f"{rec.describe()}")
         return 1
     store.clear()
@@ -73,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
 def _read_once(cfg, args: argparse.Namespace):
     """(one sensor frame, None), or (None, why it could not be read). The HAL only ever writes
     the safe levels here: configure puts them on every output, close writes them again."""
-    from coopbeam_rt.cli.safe_outputs import open_hal
+    from coopbeam_rt.cli.hal_access import open_hal
     from coopbeam_rt.errors import first_line
     from hal.backends import BackendUnavailable
 
@@ -92,7 +91,3 @@ def _read_once(cfg, args: argparse.Namespace):
         return None, f"the sensors could not be read: {first_line(exc)}"
     finally:
         io.close()
-
-
-def _error(message: str) -> None:
-    print(f"{PROG}: error: {message}", file=sys.stderr)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from coopbeam_rt.cli.argtypes import cpu_list, positive_float
 from coopbeam_rt.errors import UserError
+from hal.backends import BACKENDS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -> None:
     p.add_argument("--config", type=Path, default=default_config, required=default_config is None,
                    metavar="FILE", help="rig config (YAML)")
-    p.add_argument("--backend", choices=("sim", "ni"), default="sim",
+    p.add_argument("--backend", choices=BACKENDS, default="sim",
                    help="sim: the in-process emulated rig; ni: NI USB-6211s through nidaqmx")
     p.add_argument("--daq", default=None, metavar="grpc://HOST:PORT",
                    help="ni backend: a remote NI-DAQmx (or the emulator server) over gRPC")

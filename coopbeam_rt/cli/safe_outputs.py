@@ -27,16 +27,16 @@ daemon left running. On the rig, use ``--backend ni`` (the local NI-DAQmx driver
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Optional
 
+from coopbeam_rt.cli import PROG, print_error
+from coopbeam_rt.cli.hal_access import open_hal
 from coopbeam_rt.errors import UserError, first_line
-from hal.backends import BackendUnavailable
+from hal.backends import BACKENDS, BackendUnavailable
 
-PROG = "coopbeam-rt"
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -55,7 +55,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, metavar="FILE", help="rig config (YAML) with a wiring: section")
-    parser.add_argument("--backend", choices=("sim", "ni"), default="ni",
+    parser.add_argument("--backend", choices=BACKENDS, default="ni",
                         help="ni: the NI-DAQmx driver (default); sim: an in-process emulated rig "
                         "(demonstrates the path only)")
     parser.add_argument("--daq", metavar="grpc://HOST:PORT", default=None,
@@ -98,18 +98,6 @@ class DeviceResult:
 # ---------------------------------------------------------------------------------------------
 # Backends
 # ---------------------------------------------------------------------------------------------
-
-
-def open_hal(cfg, args: argparse.Namespace) -> tuple[Any, Any]:
-    """(RigIO, emulated rig or None) for ``--backend``/``--daq`` (hal.backends.open_backend):
-    a bad choice is a UserError (exit 2); BackendUnavailable when nidaqmx is missing. Shared by
-    the commands that open the DAQs outside the daemon (``safe-outputs``, ``reset``)."""
-    from hal.backends import open_backend
-
-    try:
-        return open_backend(args.backend, cfg, daq=args.daq)
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
 
 
 def _code_of(io, exc: BaseException) -> Optional[int]:
@@ -244,11 +232,11 @@ def run(args: argparse.Namespace) -> int:
     except UserError:
         raise
     except BackendUnavailable as exc:
-        _error(f"{exc}: the outputs were NOT made safe")
+        print_error(f"{exc}: the outputs were NOT made safe")
         return 1
     except Exception as exc:  # noqa: BLE001 - e.g. the NI driver library missing
         code = exc.code if isinstance(exc, HalError) else getattr(exc, "error_code", None)
-        _error(f"{args.backend} backend: {first_line(exc)} ({_code_text(code, exc)}): "
+        print_error(f"{args.backend} backend: {first_line(exc)} ({_code_text(code, exc)}): "
                "the outputs were NOT made safe")
         return 1
     try:
@@ -259,15 +247,11 @@ def run(args: argparse.Namespace) -> int:
         if r.ok:
             print(f"{r.name}: safe outputs written: {r.levels}")
         else:
-            _error(r.error)
+            print_error(r.error)
     if rig is not None:
         for line in _sim_readback(io, rig):
             print(line)
     return 0 if all(r.ok for r in results) else 1
-
-
-def _error(message: str) -> None:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -283,8 +267,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return run(args)
     except UserError as exc:
-        for line in str(exc).splitlines() or ["(no message)"]:
-            _error(line)
+        print_error(str(exc))
         return 2
 
 

@@ -22,6 +22,7 @@ docs/deployment.md). CAP_SYS_NICE / CAP_IPC_LOCK work too and are detected, but 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import errno as _errno
@@ -30,7 +31,7 @@ import logging
 import os
 import resource
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable, Optional
+from typing import Any, Iterable, Iterator, Optional
 
 __all__ = [
     "DEFAULT_PRIORITY",
@@ -273,10 +274,27 @@ def _lock_memory(rep: RealtimeReport) -> StepResult:
     return StepResult("memory_lock", asked, True, "locked" + (f" ({'; '.join(notes)})" if notes else ""))
 
 
-def _quiet_gc() -> StepResult:
+def freeze_collector() -> None:
+    """The collector as the loop runs: what exists now frozen, automatic collection off."""
     gc.collect()  # do not freeze garbage
     gc.freeze()  # everything allocated so far leaves the collector's generations
     gc.disable()  # no collection pause inside a tick; the loop must not create cycles
+
+
+@contextlib.contextmanager
+def collector_frozen() -> Iterator[None]:
+    """:func:`freeze_collector` for the block, collection back on after it: for benchmarks that
+    time the loop's code outside the daemon's own real-time set-up."""
+    freeze_collector()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
+def _quiet_gc() -> StepResult:
+    freeze_collector()
     n = gc.get_freeze_count()
     return StepResult("gc", "gc.freeze() + gc.disable()", not gc.isenabled(),
                       f"{n} objects frozen, automatic collection off")
