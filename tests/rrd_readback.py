@@ -42,3 +42,10 @@ def read_entities(path: Path) -> dict[str, Entity]:
             if ":" in name:
                 comps[ch.entity_path][name].extend(batch.column(name).to_pylist())
     return {e: Entity(t[e], comps[e]) for e in t}
+
+
+def events(ents: dict[str, Entity]) -> list[tuple[float, str, str]]:
+    """/events as (t, text, level) in time order."""
+    ev = ents["/events"]
+    return [(float(t), x[0], lv[0]) for t, x, lv in zip(ev.t, ev.components["TextLog:text"],
+                                                        ev.components["TextLog:level"])]

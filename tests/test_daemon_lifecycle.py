@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from notify_receiver import Receiver
+from rrd_readback import events, read_entities
 
 from coopbeam_rt.cli import build_parser, main
 from coopbeam_rt.configuration import load_config
@@ -363,19 +364,8 @@ def test_an_estop_latches_as_estop_and_the_state_directory_defaults_to_systemds(
 # --- 8. the recording shows FAULT/ESTOP and every transition ------------------------------------
 def recording(path: Path) -> tuple[list[float], list[str]]:
     """(/daemon/state values in time order, /events texts in time order) from an .rrd."""
-    from rerun.chunk import RrdReader
-
-    states, events = [], []
-    for ch in RrdReader(path).stream():
-        if ch.is_static or ch.entity_path not in ("/daemon/state", "/events"):
-            continue
-        rb = ch.to_record_batch()
-        t = [v.total_seconds() for v in rb.column("t").to_pylist()]
-        if ch.entity_path == "/daemon/state":
-            states += list(zip(t, (v[0] for v in rb.column("Scalars:scalars").to_pylist())))
-        else:
-            events += list(zip(t, (v[0] for v in rb.column("TextLog:text").to_pylist())))
-    return [v for _, v in sorted(states, key=lambda p: p[0])], [e for _, e in sorted(events, key=lambda p: p[0])]
+    ents = read_entities(path)
+    return ents["/daemon/state"].scalars().tolist(), [text for _, text, _ in events(ents)]
 
 
 @pytest.mark.parametrize("fault, state, code", [
@@ -387,10 +377,10 @@ def test_the_recording_shows_the_latched_state_and_the_transitions(tmp_path, fau
                           faults=[{**fault, "at_s": 0.1}]))
     s = d.run()
     assert s["final_state"] == state.name
-    states, events = recording(Path(s["run_dir"]) / "telemetry.rrd")
+    states, texts = recording(Path(s["run_dir"]) / "telemetry.rrd")
     assert states[-1] == float(state) and states.count(float(state)) == 1  # the fault tick's row
     assert len(states) == s["ticks"] + 1
-    transitions = [e for e in events if " -> " in e]
+    transitions = [e for e in texts if " -> " in e]
     assert transitions[:2] == ["[STATE] INIT -> READY: configured", "[STATE] READY -> RUNNING: start"]
     assert transitions[2].startswith(f"{code} RUNNING -> {state.name}: ") and len(transitions) == 3
 
@@ -398,8 +388,8 @@ def test_the_recording_shows_the_latched_state_and_the_transitions(tmp_path, fau
 def test_the_recording_logs_the_controlled_stop(tmp_path):
     s = Daemon(RunOptions(RIG, **{**SHORT, "duration": 0.1}, telemetry="rrd", out_dir=tmp_path)).run()
     assert s["final_state"] == "STOPPED"
-    _, events = recording(Path(s["run_dir"]) / "telemetry.rrd")
-    assert [e for e in events if " -> " in e] == [
+    _, texts = recording(Path(s["run_dir"]) / "telemetry.rrd")
+    assert [e for e in texts if " -> " in e] == [
         "[STATE] INIT -> READY: configured", "[STATE] READY -> RUNNING: start",
         "[STATE] RUNNING -> STOPPING: trajectory complete", "[STATE] STOPPING -> STOPPED: ramp complete"]
 

@@ -19,7 +19,7 @@ import pytest
 from coopbeam_rt.configuration import load_config
 from coopbeam_rt.daemon import Daemon, RunOptions
 from coopbeam_rt.safety import State
-from rrd_readback import Entity, read_entities
+from rrd_readback import Entity, events, read_entities
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "config" / "rig.yaml"
@@ -50,13 +50,6 @@ def per_tick_entities() -> list[str]:
     out += ["/beam/strain_v", "/beam/deflection", "/vfc/force", "/fatac/weight_norm"]
     out += [f"/loop/{k}" for k in ("period_error_us", "compute_us", "io_us", "overruns")]
     return out + ["/daemon/state"]
-
-
-def events(ents: dict[str, Entity]) -> list[tuple[float, str, str]]:
-    """/events as (t, text, level) in time order."""
-    ev = ents["/events"]
-    return [(float(t), x[0], lv[0]) for t, x, lv in zip(ev.t, ev.components["TextLog:text"],
-                                                        ev.components["TextLog:level"])]
 
 
 def pose(ents: dict[str, Entity], which: str) -> np.ndarray:
