@@ -21,10 +21,10 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from coopbeam_rt.daemon import Daemon, RunOptions, write_run
 from hal_spy import HalSpy
+from rig_configs import config_file
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "config" / "rig.yaml"
@@ -281,10 +281,7 @@ def test_cli_run_writes_the_fault_and_its_reason_to_summary_json(tmp_path, fault
     """``coopbeam-rt run`` in a subprocess on a config whose emulator schedules the fault
     (wiring.emulation.faults: the CLI has no fault options): exit 3, and the run directory's
     summary.json holds the latched state, the fault's reason and safe outputs after close."""
-    data = yaml.safe_load(RIG.read_text())
-    data["wiring"]["emulation"]["faults"] = [{**fault, "at_s": T_FAULT}]
-    cfg = tmp_path / "rig-fault.yaml"
-    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    cfg = config_file(tmp_path, "rig-fault.yaml", faults=[{**fault, "at_s": T_FAULT}])
     out = tmp_path / "runs"
     p = subprocess.run(
         [sys.executable, "-m", "coopbeam_rt", "run", "--config", str(cfg), "--backend", "sim",
@@ -306,10 +303,7 @@ def test_cli_run_writes_the_fault_and_its_reason_to_summary_json(tmp_path, fault
 def test_cli_run_with_the_estop_pressed_at_start_exits_2_and_latches_nothing(tmp_path):
     """A pressed e-stop at configure is a refusal (exit 2, the message on stderr), not a fault:
     with a state directory in use, no latch is written (the next start, once released, runs)."""
-    data = yaml.safe_load(RIG.read_text())
-    data["wiring"]["emulation"]["faults"] = [{"kind": "estop_press", "at_s": 0.0}]
-    cfg = tmp_path / "rig-estop.yaml"
-    cfg.write_text(yaml.safe_dump(data, sort_keys=False))
+    cfg = config_file(tmp_path, "rig-estop.yaml", faults=[{"kind": "estop_press", "at_s": 0.0}])
     state = tmp_path / "state"
     state.mkdir()
     p = subprocess.run(

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from notify_receiver import Receiver
+from rig_configs import config_file
 from rrd_readback import events, read_entities
 
 from coopbeam_rt.cli import build_parser, main
@@ -35,19 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "config" / "rig.yaml"
 SHORT = dict(trajectory="hold", duration=0.3, approach_s=0.2)
 SHORT_ARGS = ["--trajectory", "hold", "--duration", "0.3", "--approach", "0.2", "--telemetry", "off"]
-FAR_CENTRE = "center_m: [1.58, 0.90]"
-
-
-def config_file(tmp_path: Path, name: str, *, faults: str = "[]", centre: str | None = None) -> Path:
-    """A copy of the shipped rig config with emulator faults and/or another circle centre."""
-    text = RIG.read_text()
-    assert "    faults: []" in text and "center_m: [0.58, 0.20]" in text
-    text = text.replace("    faults: []", f"    faults: {faults}")
-    if centre is not None:
-        text = text.replace("center_m: [0.58, 0.20]", centre)
-    path = tmp_path / name
-    path.write_text(text)
-    return path
+FAR_CENTRE = (1.58, 0.90)
 
 
 def assert_safe(d: Daemon) -> None:
@@ -305,10 +294,10 @@ def test_a_refused_start_sends_stopping_and_never_ready(tmp_path, notify_socket)
 def test_a_latched_fault_survives_the_process_until_an_operator_reset(tmp_path, capsys, no_signal_handlers):
     state, runs = tmp_path / "state", tmp_path / "runs"
     faulty = config_file(tmp_path, "faulty.yaml",
-                         faults="[{kind: hall_open_wire, manipulator: 2, joint: 3, at_s: 0.1}]")
-    pressed = config_file(tmp_path, "pressed.yaml", faults="[{kind: estop_press, at_s: 0.0}]")
+                         faults=[{"kind": "hall_open_wire", "manipulator": 2, "joint": 3, "at_s": 0.1}])
+    pressed = config_file(tmp_path, "pressed.yaml", faults=[{"kind": "estop_press", "at_s": 0.0}])
     open_wire = config_file(tmp_path, "open_wire.yaml",
-                            faults="[{kind: hall_open_wire, manipulator: 1, joint: 1, at_s: 0.0}]")
+                            faults=[{"kind": "hall_open_wire", "manipulator": 1, "joint": 1, "at_s": 0.0}])
     run = ["run", *SHORT_ARGS, "--state-dir", state]
 
     # a run faults: the latch goes to disk
@@ -350,7 +339,7 @@ def test_a_latched_fault_survives_the_process_until_an_operator_reset(tmp_path, 
 def test_an_estop_latches_as_estop_and_the_state_directory_defaults_to_systemds(
         tmp_path, monkeypatch, no_signal_handlers):
     monkeypatch.setenv("STATE_DIRECTORY", str(tmp_path / "state"))
-    pressed = config_file(tmp_path, "pressed.yaml", faults="[{kind: estop_press, at_s: 0.1}]")
+    pressed = config_file(tmp_path, "pressed.yaml", faults=[{"kind": "estop_press", "at_s": 0.1}])
     assert cli("run", "--config", pressed, *SHORT_ARGS, "--out", tmp_path / "runs") == 3
     rec = json.loads((tmp_path / "state" / "latched.json").read_text())
     assert rec["state"] == "ESTOP" and rec["reason"] == "e-stop pressed" and rec["t_s"] >= 0.1
