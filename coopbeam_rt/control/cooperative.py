@@ -298,18 +298,28 @@ class CooperativeController:
         beam (eq. 16): g_i = X + s_i h (cos th, sin th, 0) + (0, 0, offset_i), s_1 = -1, s_2 = +1,
         so g_i' = R_i X' with R_i = [[1, 0, -s_i h sin], [0, 1, s_i h cos], [0, 0, 1]] and
         g_i'' = R_i X'' + R_i' X' (R_i' X' = -s_i h w^2 (cos, sin, 0)), written out. Floats in."""
-        x, y, th = x_des
-        vx, vy, w = xd_des
+        w = xd_des[2]
         ax, ay, al = xdd_des
-        h = self._h
-        hs, hc = h * math.sin(th), h * math.cos(th)
+        hs, hc = self._grasps(x_des, xd_des, self._gd, self._gdr)
         cen = w * w
         for i, sign in ((0, -1.0), (1, 1.0)):
-            g, gd, gdd = self._gd[i], self._gdr[i], self._gda[i]
+            gdd = self._gda[i]
             shs, shc = sign * hs, sign * hc
-            g[0], g[1], g[2] = x + shc, y + shs, th + self._off[i]
-            gd[0], gd[1], gd[2] = vx - shs * w, vy + shc * w, w
             gdd[0], gdd[1], gdd[2] = ax - shs * al - shc * cen, ay + shc * al - shs * cen, al
+
+    def _grasps(self, x, xd, g_rows, gd_rows) -> tuple[float, float]:
+        """Both grasps' poses g_i and rates g_i' = R_i X' (eq. 16, see ``_targets``) from a
+        midpoint pose and rate (floats), into ``g_rows`` and ``gd_rows``; returns (h sin th,
+        h cos th)."""
+        x0, y0, th = x
+        vx, vy, w = xd
+        hs, hc = self._h * math.sin(th), self._h * math.cos(th)
+        for i, sign in ((0, -1.0), (1, 1.0)):
+            g, gd = g_rows[i], gd_rows[i]
+            shs, shc = sign * hs, sign * hc
+            g[0], g[1], g[2] = x0 + shc, y0 + shs, th + self._off[i]
+            gd[0], gd[1], gd[2] = vx - shs * w, vy + shc * w, w
+        return hs, hc
 
     def step(self, t: float, q: np.ndarray, qd: np.ndarray, x_des: np.ndarray, xd_des: np.ndarray,
              xdd_des: np.ndarray, theta: float, vdot: float, dt: float, adapt: bool = True,
@@ -356,12 +366,7 @@ class CooperativeController:
             m, mr = self._midp, self._midp_rate  # also the combined FATAC's inputs (_mid)
             m[0], m[1], m[2] = x, y, th
             mr[0], mr[1], mr[2] = xd0, xd1, xd2
-            hs, hc = self._h * math.sin(th), self._h * math.cos(th)
-            for i, sign in ((0, -1.0), (1, 1.0)):  # g_i and g_i' = R_i X' as in _targets
-                g, gd = self._g[i], self._gr[i]
-                shs, shc = sign * hs, sign * hc
-                g[0], g[1], g[2] = x + shc, y + shs, th + self._off[i]
-                gd[0], gd[1], gd[2] = xd0 - shs * xd2, xd1 + shc * xd2, xd2
+            self._grasps(m, mr, self._g, self._gr)
         w = self._w
         if self.mode == "combined":
             u = self.bank.step(t, self._mid, self._mid_rate, [x_des], [xd_des], [xdd_des], dt, adapt=adapt)[0]
