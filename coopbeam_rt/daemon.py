@@ -84,6 +84,9 @@ class RunOptions:
     # a HAL round (read + write) longer than this: FAULT. A USB or gRPC round takes 1-6 ms; this
     # VM alone stalls a thread for up to ~50 ms now and then (benchmarks/bench_platform.py)
     io_stall_s: float = 0.1
+    # the loop's own progress line (log and systemd STATUS=) every this many seconds of the run;
+    # 0: none. One line per 10 s does not flood the journal; the histograms hold the rest
+    report_s: float = 10.0
     out_dir: Path = Path("runs")
     telemetry: str = "off"  # off | rrd:PATH | spawn | grpc:URL
     realtime: bool = True  # SCHED_FIFO etc. where permitted (wall clock only)
@@ -272,6 +275,17 @@ class Daemon:
         row[i["state"]] = int(self.latch.state)
         self.ring.write()
 
+    def _report(self, t: float) -> None:
+        """The run so far in one line, to the log and to systemd's STATUS= (``systemctl status``
+        shows it): what an operator watching a long run needs, from the histograms."""
+        st, us = self.stats, 1e6
+        line = (f"{self.latch.state.name} at {1.0 / self.dt:g} Hz, t {t:.2f} s: lateness p99 "
+                f"{us * st.lateness.percentile(99):.0f} us max {us * st.lateness.max:.0f} us, compute p50 "
+                f"{us * st.compute.percentile(50):.0f} us, I/O p50 {us * st.io.percentile(50):.0f} us, "
+                f"overruns {st.overruns}")
+        log.info("%s", line)
+        self.notifier.status(line)
+
     def _stall_reason(self, t_io: float, what: str) -> str:
         return f"I/O stall: the HAL {what} took {1e3 * t_io:.1f} ms (limit {1e3 * self.opts.io_stall_s:.0f} ms)"
 
@@ -450,6 +464,7 @@ class Daemon:
         plant = self.rig.plant if self.rig is not None else None
         metrics = self.metrics
         io_stall_s = o.io_stall_s
+        next_report = o.report_s if o.report_s > 0 else math.inf
         for _ in range(n_max):
             t = clock.t
             self._t = latch.t = t
@@ -496,6 +511,9 @@ class Daemon:
             if latch.state is State.STOPPED:
                 break
             self.pinger.poll(t)
+            if t >= next_report:
+                next_report = t + o.report_s
+                self._report(t)
             clock.wait_next(stats)
             if stats.consecutive_overruns >= o.max_consecutive_overruns:
                 self._fault(f"watchdog: {stats.consecutive_overruns} consecutive overruns")

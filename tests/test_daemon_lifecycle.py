@@ -16,6 +16,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import subprocess
 import sys
 import time
@@ -426,3 +427,24 @@ def test_a_signal_while_the_daemon_is_built_reaches_it(tmp_path):
     s = d.run()
     assert s["final_state"] == "STOPPED" and s["ticks"] == 0
     assert s["transitions"][-1]["reason"] == "signal SIGTERM"
+
+
+def test_a_long_run_reports_its_progress_once_per_report_period(tmp_path, caplog):
+    """Item 3's statistics "reported without flooding the log": one line per ``report_s`` of
+    the run (log and STATUS=), from the histograms; none when it is 0."""
+    caplog.set_level(logging.INFO, logger="coopbeam_rt.daemon")
+    d = Daemon(RunOptions(RIG, trajectory="hold", duration=1.0, approach_s=0.2, report_s=0.25,
+                          out_dir=tmp_path))
+    sent = []
+    d.notifier.status = sent.append
+    s = d.run()
+    lines = [r.getMessage() for r in caplog.records if "lateness p99" in r.getMessage()]
+    # t = 0.25, 0.5, ... while the loop runs (1.2 s of motion, then the 0.2 s ramp)
+    times = [float(re.search(r", t ([0-9.]+) s:", ln).group(1)) for ln in lines]
+    assert times == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.25], abs=1.5e-3)
+    assert all("compute p50" in ln and ln.endswith("overruns 0") for ln in lines)
+    assert lines[0].startswith("RUNNING at 1000 Hz") and set(lines) <= set(sent)
+    assert s["final_state"] == "STOPPED"
+    caplog.clear()
+    Daemon(RunOptions(RIG, **SHORT, report_s=0.0, out_dir=tmp_path)).run()
+    assert not [r for r in caplog.records if "lateness p99" in r.getMessage()]
