@@ -15,17 +15,22 @@ from coopbeam_rt.daemon import Daemon, RunOptions
 RIG = Path(__file__).resolve().parents[1] / "config" / "rig.yaml"
 
 
-@pytest.mark.parametrize("telemetry", ["off", "rrd"])
-def test_a_run_leaves_no_reference_cycles(tmp_path, telemetry):
-    d = Daemon(RunOptions(RIG, trajectory="config", duration=1.0, approach_s=0.2, telemetry=telemetry,
-                          out_dir=tmp_path))
+def run_with_the_collector_off(d: Daemon) -> tuple[dict, int]:
+    """(the run's summary, the objects a collection after it finds unreachable)."""
     gc.collect()
     gc.disable()
     try:
         s = d.run()
-        unreachable = gc.collect()
+        return s, gc.collect()
     finally:
         gc.enable()
+
+
+@pytest.mark.parametrize("telemetry", ["off", "rrd"])
+def test_a_run_leaves_no_reference_cycles(tmp_path, telemetry):
+    d = Daemon(RunOptions(RIG, trajectory="config", duration=1.0, approach_s=0.2, telemetry=telemetry,
+                          out_dir=tmp_path))
+    s, unreachable = run_with_the_collector_off(d)
     assert s["final_state"] == "STOPPED" and s["ticks"] > 1000
     assert unreachable == 0, f"{unreachable} objects in reference cycles after {s['ticks']} ticks"
 
@@ -41,11 +46,5 @@ def test_the_check_sees_a_cycle_made_per_tick(tmp_path):
         return orig(*a)
 
     d._compute = leaky
-    gc.collect()
-    gc.disable()
-    try:
-        s = d.run()
-        unreachable = gc.collect()
-    finally:
-        gc.enable()
+    s, unreachable = run_with_the_collector_off(d)
     assert unreachable >= s["ticks"]
