@@ -105,6 +105,18 @@ def settle(ctl: ControlClient) -> dict[str, Any]:
 MIXED = [[0.4, -0.3, 0.6], [-0.5, 0.2, -0.7]]
 
 
+def driving(make, read_first: bool = False) -> tuple[Any, Command]:
+    """A configured, active HAL that has written the MIXED command (after one read if asked)."""
+    io = make().configure()
+    io.activate()
+    c = Command()
+    c.duty[:] = MIXED
+    if read_first:
+        io.read()
+    io.write(c)
+    return io, c
+
+
 # --- sensors ---------------------------------------------------------------------------------------
 
 
@@ -200,11 +212,7 @@ def test_a_positive_duty_turns_each_motor_the_configured_way(cfg, backend, arm, 
 
 def test_every_joint_at_once_and_nan_is_never_driven(cfg, backend):
     make, ctl = backend
-    io = make().configure()
-    io.activate()
-    c = Command()
-    c.duty[:] = MIXED
-    io.write(c)
+    io, c = driving(make)
     v = np.array(settle(ctl)["motor_voltage_v"])
     assert np.allclose(v, c.duty * cfg.wiring.calibration.drivers.supply_v, rtol=0.02, atol=0.02)
     c.duty[:] = math.nan
@@ -246,12 +254,7 @@ def test_outputs_are_safe_unless_active_and_after_close(backend):
 @pytest.mark.parametrize("fails_on", ["read", "write"])
 def test_a_daq_removed_mid_run_faults_with_its_code_and_the_other_device_goes_safe(backend, fails_on):
     make, ctl = backend
-    io = make().configure()
-    io.activate()
-    c = Command()
-    c.duty[:] = MIXED
-    io.read()
-    io.write(c)
+    io, c = driving(make, read_first=True)
     s = settle(ctl)
     assert not arm_stopped(s, 1) and not arm_stopped(s, 2)
     fid = ctl.remove_daq("Dev2")
