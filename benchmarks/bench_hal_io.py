@@ -94,7 +94,7 @@ def bench_sim(cfg, rounds: int) -> dict:
     from sim_rig.daq.harness import Harness
 
     rig = Harness.from_config(cfg)
-    from hal.grpc_server import held_pose
+    from sim_rig.daq.grpc import held_pose
 
     rig.sense(held_pose(cfg), 0.0)
     io = SimIO(cfg, rig.system).configure()
@@ -122,7 +122,7 @@ def _start_server(args) -> tuple[subprocess.Popen, int]:
 
 def bench_ni(cfg, args) -> dict:
     from hal.backends.ni import NiIO
-    from hal.grpc_server import ControlClient
+    from hal.emulator_control import ControlClient
 
     if args.pin:
         os.sched_setaffinity(0, {0})

@@ -7,7 +7,7 @@ The first line on stdout says where it listens::
     coopbeam-rt emulator: listening on grpc://127.0.0.1:40123 (devices Dev1, Dev2; dt 0.001 s; held pose)
 
 Tests reach the control channel (faults, e-stop, true state) on the same port
-(``hal.grpc_server.ControlClient``). SIGINT / SIGTERM stop it cleanly: tasks cleared, every
+(``hal.emulator_control.ControlClient``). SIGINT / SIGTERM stop it cleanly: tasks cleared, every
 output at its stopped level, a last line with the final motor voltages, exit 0.
 
 Also runnable as ``python -m coopbeam_rt.cli.emulator serve ...``.
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise UserError(f"--workers: expected at least 1, got {args.workers}")
 
-    from hal.grpc_server import EmulatorServer, HeldPose
+    from sim_rig.daq.grpc import EmulatorServer, HeldPose
 
     if args.plant == "rig" and args.pose is not None:
         raise UserError("--pose holds the joints: it needs --plant held (or auto)")

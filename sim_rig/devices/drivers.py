@@ -85,6 +85,12 @@ class MDDS10Params:
         if not 0 <= self.stop_band_v < STOP_V:
             raise ValueError("stop_band_v must be in [0, 2.5)")
 
+    @property
+    def stop_input_v(self) -> float:
+        """The analog input level at which this driver outputs nothing: 2.5 V in analog mode
+        (0 V there is full speed negative), a zero magnitude in sign-magnitude mode."""
+        return STOP_V if self.mode == "analog" else 0.0
+
 
 @dataclass(frozen=True)
 class MD10CParams:

@@ -10,7 +10,7 @@ import pytest
 from hal_testing import CONFIG, start_cli, stop_cli
 
 from coopbeam_rt.configuration import RigConfig, load_config
-from hal.grpc_server import ControlClient
+from hal.emulator_control import ControlClient
 
 
 @pytest.fixture()

@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from coopbeam_rt.configuration import RigConfig
-from hal.grpc_server import ControlClient, ControlService, EmulatorProcess, make_emulator
-from hal.grpc_server.control import ControlError
+from hal.emulator_control import ControlClient
+from sim_rig.daq.grpc import ControlService, EmulatorProcess, make_emulator
+from sim_rig.daq.grpc.control import ControlError
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "rig.yaml"

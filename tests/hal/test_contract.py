@@ -39,7 +39,8 @@ from hal.backends.ni import NiIO
 from hal.backends.sim import SimIO
 from hal.base import HalError, RigIO, State
 from hal.frame import Command
-from hal.grpc_server import ControlClient, held_pose
+from hal.emulator_control import ControlClient
+from sim_rig.daq.grpc import held_pose
 
 DEVICE_REMOVED = -200045
 DEV_CANNOT_BE_ACCESSED = -201003

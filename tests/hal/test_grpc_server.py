@@ -23,9 +23,10 @@ from nidaqmx.grpc_session_options import SessionInitializationBehavior as B
 from coopbeam_rt.configuration import load_config
 from hal.backends.ni import NiIO
 from hal.frame import Command
-from hal.grpc_server import ControlClient, EmulatorServer, held_pose
-from hal.grpc_server.control import _loopback
-from hal.grpc_server.servicer import IMPLEMENTED
+from hal.emulator_control import ControlClient
+from sim_rig.daq.grpc import EmulatorServer, held_pose
+from sim_rig.daq.grpc.control import _loopback
+from sim_rig.daq.grpc.servicer import IMPLEMENTED
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ from hal_testing import arm_stopped, hall_error_bound, outputs_safe
 from hal.backends.ni import NiIO, parse_daq
 from hal.base import HalError, State
 from hal.frame import Command
-from hal.grpc_server import held_pose
+from sim_rig.daq.grpc import held_pose
 
 DEVICE_REMOVED = -200045
 

@@ -181,7 +181,7 @@ while True:
 def emulator_server():
     try:
         import hal.backends.ni  # noqa: F401
-        from hal.grpc_server import ControlClient
+        from hal.emulator_control import ControlClient
     except ImportError as exc:
         pytest.skip(f"needs the ni backend and the emulator's gRPC server: {exc}")
     srv = subprocess.Popen([sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve", "--config", str(RIG)],

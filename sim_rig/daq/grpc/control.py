@@ -1,7 +1,8 @@
 """The emulator's control channel: faults, e-stop, pose and state for tests, over gRPC + JSON.
 
 NI's ``NiDAQmx`` service has no room for "unplug Dev2" or "press the e-stop", so the emulator
-serves a second, tiny service on the same port: ``coopbeam.EmulatorControl/Call``, a unary
+serves a second, tiny service on the same port (the client side is
+``hal.emulator_control.ControlClient``): ``coopbeam.EmulatorControl/Call``, a unary
 method whose request and response are UTF-8 JSON objects (no .proto to compile)::
 
     {"op": "state", "after_ticks": 2}            -> the emulator's true state (after 2 more periods)
@@ -28,7 +29,7 @@ import grpc
 import pydantic
 
 from coopbeam_rt.configuration.wiring import FaultSpec
-from hal.grpc_server.process import EmulatorProcess, HeldPose
+from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose
 from sim_rig.faults import EStopPress, Fault, fault_from_spec
 
 SERVICE = "coopbeam.EmulatorControl"
@@ -178,46 +179,3 @@ class ControlService:
                 await context.abort(exc.code, str(exc))
 
         return grpc.method_handlers_generic_handler(SERVICE, {"Call": grpc.unary_unary_rpc_method_handler(call)})
-
-
-class ControlClient:
-    """The tests' side of the control channel: ``ControlClient("127.0.0.1:PORT")``."""
-
-    def __init__(self, target: str, timeout_s: float = 5.0) -> None:
-        self.channel = grpc.insecure_channel(target)
-        self._call = self.channel.unary_unary(METHOD)
-        self.timeout_s = timeout_s
-
-    def call(self, op: str, **kwargs: Any) -> dict[str, Any]:
-        raw = json.dumps({"op": op, **kwargs}).encode("utf-8")
-        return json.loads(self._call(raw, timeout=self.timeout_s).decode("utf-8"))
-
-    def state(self, after_ticks: int = 0) -> dict[str, Any]:
-        return self.call("state", after_ticks=after_ticks)
-
-    def fault(self, kind: str, **fields: Any) -> int:
-        return int(self.call("fault", fault={"kind": kind, **fields})["id"])
-
-    def clear(self, fault_id: int) -> None:
-        self.call("clear", id=fault_id)
-
-    def remove_daq(self, device: str) -> int:
-        return self.fault("daq_removed", device=device)
-
-    def estop(self, pressed: bool = True, button: int = 1) -> None:
-        self.call("estop", pressed=pressed, button=button)
-
-    def set_pose(self, q: Any, curvature_per_m: Optional[float] = None) -> None:
-        self.call("set_pose", q=[list(map(float, r)) for r in q], curvature_per_m=curvature_per_m)
-
-    def stats(self) -> dict[str, Any]:
-        return self.call("stats")
-
-    def close(self) -> None:
-        self.channel.close()
-
-    def __enter__(self) -> "ControlClient":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()

@@ -5,14 +5,14 @@
 ``nidaqmx`` package. docs/hal-ni.md describes the RPCs, the control channel and the numbers.
 """
 
-from hal.grpc_server.control import ControlClient, ControlService
-from hal.grpc_server.process import EmulatorProcess, HeldPose, Plant, RigPlant
-from hal.grpc_server.server import PLANTS, EmulatorServer, held_pose, make_emulator
-from hal.grpc_server.servicer import IMPLEMENTED, DaqServicer
+from sim_rig.daq.grpc.control import ControlService
+from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose, Plant, RigPlant
+from sim_rig.daq.grpc.server import PLANTS, EmulatorServer, held_pose, make_emulator
+from sim_rig.daq.grpc.servicer import IMPLEMENTED, DaqServicer
 
 __all__ = [
     "IMPLEMENTED",
-    "ControlClient",
+    
     "ControlService",
     "DaqServicer",
     "EmulatorProcess",

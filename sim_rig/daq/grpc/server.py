@@ -1,11 +1,11 @@
 """The emulated DAQ server: sim_rig in real time behind NI's NiDAQmx gRPC service.
 
-One process owns the rig (:class:`~hal.grpc_server.process.EmulatorProcess`: a
+One process owns the rig (:class:`~sim_rig.daq.grpc.process.EmulatorProcess`: a
 :class:`~sim_rig.daq.Harness` and a plant stepped on the wall clock) and serves, on one port:
 
-- ``nidaqmx_grpc.NiDAQmx`` (:mod:`hal.grpc_server.servicer`): what the ``ni`` backend calls,
+- ``nidaqmx_grpc.NiDAQmx`` (:mod:`sim_rig.daq.grpc.servicer`): what the ``ni`` backend calls,
   through the unmodified ``nidaqmx`` package (``nidaqmx.GrpcSessionOptions``);
-- ``coopbeam.EmulatorControl`` (:mod:`hal.grpc_server.control`): faults, e-stop, pose and the
+- ``coopbeam.EmulatorControl`` (:mod:`sim_rig.daq.grpc.control`): faults, e-stop, pose and the
   true state, for tests (loopback peers only).
 
 Server flavour: ``grpc.server`` with a small thread pool (default, 2 workers: one per device;
@@ -33,11 +33,11 @@ import numpy as np
 
 from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import physical_channel
-from hal.drivers import DriverEncoder
-from hal.grpc_server.control import ControlService
-from hal.grpc_server.process import EmulatorProcess, HeldPose, Plant, RigPlant
-from hal.grpc_server.servicer import DaqServicer, generic_handler
+from sim_rig.daq.grpc.control import ControlService
+from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose, Plant, RigPlant
+from sim_rig.daq.grpc.servicer import DaqServicer, generic_handler
 from sim_rig.daq.harness import Harness
+from sim_rig.devices.drivers import MDDS10Params
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_WORKERS = 2
@@ -206,19 +206,20 @@ class EmulatorServer:
 
     def write_stopped_outputs(self) -> None:
         """Every output at the level that gives zero motor voltage for its driver mode (the
-        same levels as the HAL's safe output); counters are stopped (idle low) already."""
+        drivers' own stop levels, ``sim_rig.devices.drivers``: 2.5 V on an MDDS10 in analog
+        mode, a zero magnitude and direction low otherwise); counters are stopped (idle low)
+        already by the cleared tasks."""
         system = self.harness.system
-        band = self.cfg.wiring.calibration.drivers.mdds10_stop_band_v  # type: ignore[union-attr]
         for d in self.cfg.wiring.devices:  # type: ignore[union-attr]
             dev = system.devices.get(d.name.lower())
             if dev is None or not dev.present:
                 continue  # unplugged: unpowered outputs already
-            enc = DriverEncoder(d, band)
-            ao = np.zeros(len(enc.ao))
-            pwm = np.zeros(len(enc.pwm))
-            do = np.zeros(len(enc.do), dtype=bool)
-            enc.safe(ao, pwm, do)
-            for kind, pins, values in (("ao", [o.pin for o in enc.ao], ao), ("do", [o.pin for o in enc.do], do)):
+            mdds = d.drivers.mdds10
+            stop_v = MDDS10Params(mode=mdds.mode).stop_input_v
+            ao = [(ch.ao, stop_v) for ch in mdds.channels if ch.ao is not None]
+            do = [ch.dir for ch in mdds.channels if mdds.mode != "analog" and ch.dir is not None]
+            do.append(d.drivers.md10c.dir)
+            for kind, pins, values in (("ao", [p for p, _ in ao], [v for _, v in ao]), ("do", do, [False] * len(do))):
                 if not pins:
                     continue
                 t = system.create_task(f"_emulator_stop_{d.name}_{kind}")
@@ -228,6 +229,6 @@ class EmulatorServer:
                             t.add_ao_voltage_chan(physical_channel(d.name, pin), min_val=-10.0, max_val=10.0)
                         else:
                             t.add_do_chan(physical_channel(d.name, pin))
-                    t.write(values.tolist())
+                    t.write(values)
                 finally:
                     t.close()
