@@ -244,6 +244,42 @@ wiring:
       - [0.008727, 0.008727, 0.008727]
       - [0.008727, 0.034907, 0.008727]
     faults: []  # none on the shipped rig; tests and HIL configs add them
+    # The emulator's own hardware: its truth is drawn around this (and the plant section's arms
+    # and beam, geometry.bases_m) from the seed above, never from the calibration (sim_rig/truth.py,
+    # docs/sim-rig-devices.md). `coopbeam-rt emulator truth` prints what a seed gives.
+    hardware:
+      motors:  # the drive as built; same provisional gearmotor data as the actuation section
+        resistance_ohm: 2.0
+        torque_constant_n_m_per_a: 0.02
+        back_emf_v_s_per_rad: 0.02
+        gear_ratio: 139
+        coulomb_friction_n_m: 0.3  # at the output (sim_rig/actuators/motor.py)
+        viscous_friction_n_m_s_per_rad: 0.05
+      hall:  # as mounted: mid-span at mid-travel of each joint on the Section 6 circle
+        electrical_angle_rad: 6.283185307179586  # programmed for 360 degrees
+        low_fraction: 0.10
+        high_fraction: 0.90
+        sensors:
+          - - {offset_rad: 1.5, gain: 1.0, direction: 1}
+            - {offset_rad: -1.55, gain: 1.0, direction: 1}
+            - {offset_rad: 0.25, gain: 1.0, direction: 1}
+          - - {offset_rad: 3.25, gain: 1.0, direction: 1}
+            - {offset_rad: -1.2, gain: 1.0, direction: 1}
+            - {offset_rad: 1.3, gain: 1.0, direction: 1}
+      strain_gauge:  # jig terms: V per m of midpoint deflection under a midpoint load (clamped-clamped)
+        gain_v_per_m: -381.0  # quarter bridge GF 2, 5 V, x2000 on the 1.5 mm strip: 3.75 V per 1/m of curvature at the midpoint, over w_mid / w''(0) = -L^2 / 24 of the jig's shape
+        offset_v: 0.05
+    perturbation:  # the issue's sizes: sign x U(min, max); scale 0 = the exact emulator (truth = hardware)
+      scale: 1.0
+      motor_constants_fraction: [0.10, 0.20]  # R, k_t, k_e: 10-20 %
+      friction_fraction: [0.10, 0.30]  # about 20 %
+      hall_offset_rad: [0.00873, 0.02618]  # about 1 degree (0.5..1.5)
+      hall_gain_fraction: [0.01, 0.03]  # about 2 %
+      link_length_m: [0.0005, 0.0015]  # about 1 mm
+      base_m: [0.0005, 0.0015]  # about 1 mm, x and y
+      strain_gain_fraction: [0.025, 0.075]  # about 5 %
+      strain_offset_fraction: [0.025, 0.075]  # about 5 % of offset_v
+    truth: {}  # explicit true values by key (e.g. "hall[0].offset_rad": 1.51), replacing drawn ones
 
 actuation:  # what the controller believes about each drive (torque -> volts -> duty)
   # V = R tau / (N k_t) + k_e N w, duty = V / V_supply. The speed w the daemon passes must be the

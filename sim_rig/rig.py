@@ -13,6 +13,11 @@ sensors are "coupled with the motors", but a sensor on the motor side would hide
 the paper says made link 2 shake, and the controller's task is the link's pose. (Plant offers
 both; ``hall_reads`` = "motor" switches to the gearbox-output angles.)
 
+The rig is the emulator's truth (:class:`sim_rig.truth.RigTruth`, drawn from the seed around
+the emulator's own hardware and the config's ``plant`` section): true motors, link lengths and
+bases in the plant, true Hall offsets and gains, the true strain gauge. ``seed`` (default
+``wiring.emulation.seed``) selects that truth and the noise, one seed for one reproducible rig.
+
 The plant starts at rest at the configured midpoint pose with the gears preloaded by the static
 holding torques (as a rig parked on its brakes), the beam in its static sag.
 """
@@ -25,12 +30,13 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from coopbeam_rt.configuration import RigConfig, system_params
+from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import WiringConfig
 from coopbeam_rt.model.slow_subsystem import SlowSubsystem
 from sim_rig.actuators.gearbox import BacklashParams
 from sim_rig.daq.harness import Harness
 from sim_rig.plant.plant import Plant
+from sim_rig.truth import RigTruth
 
 __all__ = ["EmulatedRig", "RealTimeRunner"]
 
@@ -46,20 +52,27 @@ class EmulatedRig:
         faults=None,
         wiring: Optional[WiringConfig] = None,
         hall_reads: Literal["joint", "motor"] = "joint",
+        truth: Optional[RigTruth] = None,
     ) -> None:
+        """``seed``: the emulator's seed (truth, noise, fault jitter; default
+        ``wiring.emulation.seed``); ``truth`` replaces the drawn truth (e.g.
+        ``RigTruth.from_config(cfg, scale=0)``, the exact emulator)."""
         if cfg.wiring is None:
             raise ValueError("the config has no wiring section: the emulator needs the channel map")
         self.cfg = cfg
-        self.params = system_params(cfg, "plant")
         em = cfg.wiring.emulation
+        self.seed = int(seed if seed is not None else (em.seed if em is not None else 0))
+        self.truth = truth if truth is not None else RigTruth.from_config(cfg, self.seed)
+        assert self.truth.params is not None and self.truth.motors is not None
+        self.params = self.truth.params
         backlash = BacklashParams() if em is None or em.backlash_rad is None else BacklashParams(
             dead_band=tuple(v for arm in em.backlash_rad for v in arm))
-        self.plant = Plant(self.params, backlash=backlash, n_modes=cfg.beam_model.n_modes,
-                           n_elements=cfg.beam_model.n_elements)
-        kwargs = {} if seed is None else {"seed": seed}
+        self.plant = Plant(self.params, motors=self.truth.motors, backlash=backlash,
+                           n_modes=cfg.beam_model.n_modes, n_elements=cfg.beam_model.n_elements)
+        kwargs: dict = {"seed": self.seed}
         if faults is not None:
             kwargs["faults"] = faults
-        self.harness = Harness.from_config(cfg, wiring=wiring, **kwargs)
+        self.harness = Harness.from_config(cfg, wiring=wiring, truth=self.truth, **kwargs)
         self.gauge_x = cfg.wiring.calibration.strain_gauge.position_m
         self.hall_reads = hall_reads
         self.dt = cfg.simulation.dt_s
@@ -84,7 +97,7 @@ class EmulatedRig:
         sag = -self.params.gravity * c * modes.gamma_uniform / modes.omega**2
         u = g + np.array([0.0, 0.0, -self.params.gravity * s * float(modes.gamma_uniform @ sag)])
         tau = np.concatenate(sub.task_to_joint_torques(x, u))
-        self.plant.reset(x, seed=0 if seed is None else seed, modes=sag, preload=tau)
+        self.plant.reset(x, seed=self.seed if seed is None else seed, modes=sag, preload=tau)
         self.sense()
 
     def joint_angles(self) -> np.ndarray:

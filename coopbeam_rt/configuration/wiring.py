@@ -62,6 +62,11 @@ __all__ = [
     "DriverCalibration",
     "DriverWiring",
     "EStopCalibration",
+    "EmulatedHall",
+    "EmulatedHallSensor",
+    "EmulatedHardware",
+    "EmulatedMotor",
+    "EmulatedStrainGauge",
     "EmulationConfig",
     "FaultSpec",
     "EventSpec",
@@ -78,6 +83,8 @@ __all__ = [
     "PinUse",
     "PwmOutput",
     "StrainGaugeCalibration",
+    "TRUTH_KEY_RE",
+    "TruthPerturbation",
     "WiringConfig",
     "canonical_pin",
     "physical_channel",
@@ -1058,6 +1065,150 @@ FaultSpec = Annotated[
 ]
 
 
+
+# The emulator's own hardware: the anchor its truth is drawn around (sim_rig.truth). Never read
+# from ``calibration`` (what the HAL believes), so writing a calibration leaves the truth alone.
+
+#: the keys of the emulator's truth (``sim_rig.truth.RigTruth.to_dict``, ``emulator truth
+#: --json``, and ``emulation.truth`` overrides): i = 0..5 is arm 1 joints 1-3 then arm 2
+TRUTH_KEY_RE = re.compile(
+    r"(motor\[[0-5]\]\.(resistance_ohm|torque_constant_n_m_per_a|back_emf_v_s_per_rad|gear_ratio"
+    r"|coulomb_friction_n_m|viscous_friction_n_m_s_per_rad|static_friction_n_m)"
+    r"|hall\[[0-5]\]\.(offset_rad|gain|linearity_fraction)"
+    r"|arm\[[01]\]\.link\[[0-2]\]\.length_m"
+    r"|base\[[01]\]\.(x_m|y_m)"
+    r"|strain\.(gain_v_per_m|offset_v))"
+)
+TRUTH_KEYS_HELP = ("motor[i].<resistance_ohm|torque_constant_n_m_per_a|back_emf_v_s_per_rad|gear_ratio|"
+                   "coulomb_friction_n_m|viscous_friction_n_m_s_per_rad|static_friction_n_m>, "
+                   "hall[i].<offset_rad|gain|linearity_fraction> (i = 0..5), "
+                   "arm[a].link[j].length_m, base[a].<x_m|y_m> (a = 0, 1; j = 0..2), "
+                   "strain.<gain_v_per_m|offset_v>")
+
+
+class EmulatedMotor(_Section):
+    """The gearmotor the emulator's hardware nominally has (all six joints; the truth perturbs
+    each joint's own copy). Defaults are ``sim_rig.actuators.motor.MotorParams``'s."""
+
+    resistance_ohm: PositiveFloat = 2.0
+    torque_constant_n_m_per_a: PositiveFloat = 0.02
+    back_emf_v_s_per_rad: PositiveFloat = 0.02
+    gear_ratio: PositiveFloat = 139.0
+    coulomb_friction_n_m: NonNegativeFloat = 0.3  # at the gearbox output
+    viscous_friction_n_m_s_per_rad: NonNegativeFloat = 0.05  # at the gearbox output
+    # breakaway torque at the output; used only where the plant's motor model has it
+    static_friction_n_m: Optional[NonNegativeFloat] = None
+
+
+class EmulatedHallSensor(_Section):
+    """One mounted 981HE as built: ``offset_rad`` is the joint angle at mid-span output,
+    ``gain`` the output slope relative to the nominal (low..high over the electrical angle)."""
+
+    offset_rad: Number
+    gain: PositiveFloat = 1.0
+    direction: Sign = 1
+
+
+class EmulatedHall(_Section):
+    """The Hall sensors as built (before the truth's perturbation)."""
+
+    electrical_angle_rad: Annotated[Number, Field(gt=0, le=2 * math.pi + 1e-12)] = 2 * math.pi
+    low_fraction: Fraction = 0.10
+    high_fraction: Fraction = 0.90
+    sensors: Annotated[
+        tuple[
+            Annotated[
+                tuple[EmulatedHallSensor, EmulatedHallSensor, EmulatedHallSensor],
+                _exactly(3, "sensors (joints 1, 2, 3)"),
+            ],
+            Annotated[
+                tuple[EmulatedHallSensor, EmulatedHallSensor, EmulatedHallSensor],
+                _exactly(3, "sensors (joints 1, 2, 3)"),
+            ],
+        ],
+        _exactly(2, "lists of sensors, one per manipulator"),
+    ]
+
+    @classmethod
+    def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:
+        low, high = _real(data, "low_fraction"), _real(data, "high_fraction")
+        if low is not None and high is not None and 0 < low < 1 and 0 < high < 1 and low >= high:
+            return [(("high_fraction",), f"expected high_fraction > low_fraction ({low!r})", high)]
+        return []
+
+
+class EmulatedStrainGauge(_Section):
+    """The strain amplifier as built, in the calibration jig's terms: volts per metre of midpoint
+    deflection of the clamped-clamped beam under a static midpoint load, volts at zero
+    deflection (docs/sim-rig-devices.md: how the emulator turns this into V per curvature)."""
+
+    gain_v_per_m: Number
+    offset_v: Number = 0.0
+
+    @classmethod
+    def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:
+        g = _real(data, "gain_v_per_m")
+        if g is not None and g == 0:
+            return [(("gain_v_per_m",), "expected a non-zero gain", g)]
+        return []
+
+
+class EmulatedHardware(_Section):
+    """The emulator's nominal hardware (motors, Hall sensors, strain gauge): with the config's
+    ``plant`` section (arms, beam) and ``geometry.bases_m`` the anchor of its truth."""
+
+    motors: EmulatedMotor = EmulatedMotor()
+    hall: EmulatedHall
+    strain_gauge: EmulatedStrainGauge
+
+
+Band = Annotated[tuple[NonNegativeFloat, NonNegativeFloat], _exactly(2, "numbers [min, max]")]
+
+
+class TruthPerturbation(_Section):
+    """How far the truth lies from the anchor: each quantity moves by sign * U(min, max) (the
+    sign drawn too), times ``scale``. Fractions are relative to the anchor value; ``_rad`` and
+    ``_m`` bands are absolute. ``scale: 0`` is the exact emulator (truth = anchor)."""
+
+    scale: NonNegativeFloat = 1.0
+    motor_constants_fraction: Band = (0.10, 0.20)  # R, k_t, k_e (each drawn on its own)
+    friction_fraction: Band = (0.10, 0.30)  # every friction field of the motor model
+    hall_offset_rad: Band = (0.00873, 0.02618)  # 0.5 .. 1.5 degrees
+    hall_gain_fraction: Band = (0.01, 0.03)
+    link_length_m: Band = (0.0005, 0.0015)
+    base_m: Band = (0.0005, 0.0015)  # x and y of each base
+    strain_gain_fraction: Band = (0.025, 0.075)
+    strain_offset_fraction: Band = (0.025, 0.075)  # of the anchor's offset_v
+
+    @classmethod
+    def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:
+        problems: list[Problem] = []
+        for k, v in data.items():
+            if k != "scale" and isinstance(v, (list, tuple)) and len(v) == 2:
+                lo, hi = _real({"v": v[0]}, "v"), _real({"v": v[1]}, "v")
+                if lo is not None and hi is not None and lo > hi:
+                    problems.append(((k,), "expected [min, max] with min <= max", list(v)))
+        return problems
+
+
+def _truth_overrides(value: Any) -> Any:
+    """A mapping ``{key: value}`` (as written in YAML) -> sorted (key, value) pairs, so the
+    validated config stays hashable; pairs (a dumped config) are accepted back."""
+    if isinstance(value, (list, tuple)) and all(isinstance(p, (list, tuple)) and len(p) == 2 for p in value):
+        value = dict(value)
+    if isinstance(value, Mapping):
+        bad = [k for k in value if not (isinstance(k, str) and TRUTH_KEY_RE.fullmatch(k))]
+        if bad:
+            raise PydanticCustomError(
+                "cfg_truth_key", f"unknown truth key {bad[0]!r}; expected one of {TRUTH_KEYS_HELP}")
+        return tuple(sorted(value.items()))
+    raise PydanticCustomError("cfg_truth_map", "expected a mapping of truth keys to numbers, "
+                              "e.g. {\"hall[0].offset_rad\": 1.51}")
+
+
+TruthOverrides = Annotated[tuple[tuple[str, Number], ...], BeforeValidator(_truth_overrides)]
+
+
 class EmulationConfig(_Section):
     """Only the emulator reads this: its seed, the true sensor imperfections, scripted faults."""
 
@@ -1079,6 +1230,16 @@ class EmulationConfig(_Section):
         ]
     ] = None
     faults: tuple[FaultSpec, ...] = ()
+    # the emulator's own hardware, the anchor of its truth (sim_rig.truth); None: the emulator
+    # cannot build its sensors (it refuses, naming this key)
+    hardware: Optional[EmulatedHardware] = None
+    perturbation: TruthPerturbation = TruthPerturbation()
+    # explicit true values by key (TRUTH_KEY_RE), replacing the drawn ones
+    truth: TruthOverrides = ()
+
+    def truth_overrides(self) -> dict[str, float]:
+        """``truth`` as ``{key: value}``."""
+        return dict(self.truth)
 
     @classmethod
     def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:

@@ -14,11 +14,14 @@ The harness is the emulator's I/O edge. Per control tick (lockstep)::
 Which pin carries which sensor comes only from ``wiring.devices``; give the harness a modified
 copy of the wiring to mis-wire the rig on purpose while the HAL reads the original.
 
-Truth vs calibration: the sensors are built so that the shipped calibration is exact (Hall
-centre = ``offset_rad``, true electrical angle = calibrated angle / gain, limit trip angles as
-calibrated, strain sensitivity from the calibrated gain for mode 1); the emulation section sets
-the imperfections (noise, linearity, drift), and ``hall_params`` / ``limit_params`` overrides
-let a test make the truth differ from what the HAL believes.
+Truth vs calibration: the Hall sensors and the strain gauge are built from the emulator's
+truth (:class:`sim_rig.truth.RigTruth`: drawn from the seed around ``wiring.emulation.hardware``),
+never from ``wiring.calibration``, so the shipped calibration is off by the truth's offsets and
+gains as a real rig's would be; ``perturbation.scale: 0`` (or ``RigTruth.from_config(cfg,
+scale=0)``) is the exact emulator. The emulation section also sets the noise, linearity and
+drift. Still taken from the calibration (not yet part of the truth): the limit trip angles, the
+sensor and motor supplies, the strain gauge's position and rails. ``hall_params`` /
+``limit_params`` overrides let a test set one sensor's truth by hand.
 
 ``drive()`` returns motor voltages in each joint's positive direction (driver terminal
 voltage times the wiring's ``polarity``); ``motor_states`` says drive / brake / coast per joint.
@@ -43,12 +46,8 @@ from sim_rig.devices.estop import EStopCircuit
 from sim_rig.devices.hall import HallParams, HallSensor981HE
 from sim_rig.devices.limit import LimitParams, ProximityLimitSensor
 from sim_rig.devices.signals import DigitalSignal, NoiseStream, seed_sequence
-from sim_rig.devices.strain import (
-    StrainGaugeAmplifier,
-    StrainParams,
-    deflection_per_curvature,
-    sensitivity_from_calibration,
-)
+from sim_rig.devices.strain import StrainGaugeAmplifier, StrainParams
+from sim_rig.truth import RigTruth
 
 if TYPE_CHECKING:
     from coopbeam_rt.configuration.schema import RigConfig
@@ -72,6 +71,7 @@ class Harness:
         self,
         wiring: WiringConfig,
         *,
+        truth: Optional[RigTruth] = None,
         strain_sensitivity_v_m: Optional[float] = None,
         deflection_per_curvature_m2: Optional[float] = None,
         seed: Optional[int] = None,
@@ -81,13 +81,17 @@ class Harness:
         limit_params: Optional[Mapping[tuple[int, int, str], LimitParams]] = None,
         sensor_supply_v: Optional[float] = None,
     ) -> None:
-        """``hall_params[(m, j)]`` / ``limit_params[(m, j, end)]`` (m, j 1-based) replace the
-        true parameters of one sensor; ``seed`` overrides ``emulation.seed``; ``faults``
-        overrides ``emulation.faults``."""
+        """``truth``: the rig's true sensors (default: ``RigTruth.from_wiring(wiring, seed)``);
+        ``deflection_per_curvature_m2`` turns its strain gain (jig terms, V/m) into V per 1/m,
+        ``strain_sensitivity_v_m`` sets that directly. ``hall_params[(m, j)]`` /
+        ``limit_params[(m, j, end)]`` (m, j 1-based) replace the true parameters of one sensor;
+        ``seed`` overrides ``emulation.seed`` (noise, fault jitter and, by default, the truth);
+        ``faults`` overrides ``emulation.faults``."""
         self.wiring = wiring
         emu = emulation or wiring.emulation or EmulationConfig()
         self.emulation = emu
         self.seed = int(emu.seed if seed is None else seed)
+        self.truth = truth if truth is not None else RigTruth.from_wiring(wiring, self.seed)
         cal = wiring.calibration
         self.time_s = 0.0
         self.joint_angles_rad = np.zeros((2, 3))
@@ -110,21 +114,12 @@ class Harness:
         self.motor_supply_v = [cal.drivers.supply_v] * 2
 
         # --- sensors -------------------------------------------------------------------------
-        hc = cal.hall
         self.halls: list[list[HallSensor981HE]] = []
         for m in (1, 2):
             row = []
             for j in (1, 2, 3):
-                s = hc.sensors[m - 1][j - 1]
-                params = (hall_params or {}).get((m, j)) or HallParams(
-                    center_angle_rad=s.offset_rad,
-                    direction=s.direction,
-                    electrical_angle_rad=min(hc.electrical_angle_rad / s.gain, 2 * np.pi),
-                    low_fraction=hc.low_fraction,
-                    high_fraction=hc.high_fraction,
-                    linearity_fraction=emu.hall_linearity_fraction,
-                    noise_v=emu.hall_noise_v,
-                )
+                params = (hall_params or {}).get((m, j)) or self.truth.hall_params(
+                    3 * (m - 1) + j - 1, emu.hall_noise_v)
                 row.append(HallSensor981HE(params, NoiseStream(seed_sequence(self.seed, 1, m, j))))
             self.halls.append(row)
 
@@ -153,13 +148,12 @@ class Harness:
                     "the strain gauge needs strain_sensitivity_v_m or deflection_per_curvature_m2 "
                     "(Harness.from_config computes it from the plant beam)"
                 )
-            strain_sensitivity_v_m = sensitivity_from_calibration(sc.gain_v_per_m,
-                                                                  deflection_per_curvature_m2)
+            strain_sensitivity_v_m = self.truth.strain_gain_v_per_m * deflection_per_curvature_m2
         self.strain = StrainGaugeAmplifier(
             StrainParams(
                 position_m=sc.position_m,
                 sensitivity_v_m=strain_sensitivity_v_m,
-                offset_v=sc.offset_v,
+                offset_v=self.truth.strain_offset_v,
                 drift_v_per_s=emu.strain_drift_v_per_s,
                 noise_v=emu.strain_noise_v,
                 rail_low_v=sc.rail_low_v,
@@ -199,21 +193,22 @@ class Harness:
 
     @classmethod
     def from_config(cls, cfg: "RigConfig", *, wiring: Optional[WiringConfig] = None,
-                    **kwargs: Any) -> "Harness":
-        """Build from a loaded rig config; the strain sensitivity comes from the plant beam's
-        first mode at the gauge. ``wiring`` replaces ``cfg.wiring`` (to mis-wire on purpose)."""
-        from coopbeam_rt.configuration import beam_params
-        from coopbeam_rt.model.beam_modes import BeamModes
+                    truth: Optional[RigTruth] = None, **kwargs: Any) -> "Harness":
+        """Build from a loaded rig config: ``truth`` default ``RigTruth.from_config(cfg, seed)``
+        (the emulator's, from ``cfg.wiring`` even when ``wiring`` replaces the channel map to
+        mis-wire on purpose); the strain sensitivity from its jig gain and the jig shape of the
+        plant beam at the gauge (:func:`sim_rig.devices.strain.jig_deflection_per_curvature`)."""
+        from sim_rig.devices.strain import jig_deflection_per_curvature
 
         w = wiring or cfg.wiring
-        if w is None:
+        if w is None or cfg.wiring is None:
             raise ValueError("the config has no wiring section")
+        if truth is None:
+            truth = RigTruth.from_config(cfg, kwargs.get("seed"))
         if "strain_sensitivity_v_m" not in kwargs and "deflection_per_curvature_m2" not in kwargs:
-            modes = BeamModes.from_fem(beam_params(cfg.plant.beam), n_modes=1,
-                                       n_elements=cfg.beam_model.n_elements)
-            kwargs["deflection_per_curvature_m2"] = deflection_per_curvature(
-                modes, w.calibration.strain_gauge.position_m)
-        return cls(w, **kwargs)
+            kwargs["deflection_per_curvature_m2"] = jig_deflection_per_curvature(
+                cfg.plant.beam.length_m, w.calibration.strain_gauge.position_m)
+        return cls(w, truth=truth, **kwargs)
 
     def _build_plans(self) -> None:
         """Precompute, per manipulator, which pin each sensor output goes to (fast sense())."""

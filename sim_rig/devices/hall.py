@@ -4,13 +4,17 @@ Transfer function (healthy sensor, supply ``Vs`` inside its operating range)::
 
     phi   = direction * (theta - center_angle) + E / 2          shaft angle from the range start
     phi_w = wrap(phi) into [-(2 pi - E) / 2, E + (2 pi - E) / 2)  (one turn; dead zone split)
-    s     = clip(phi_w / E, 0, 1)                               position in the electrical range
+    s     = clip(1/2 + gain * (phi_w / E - 1/2), 0, 1)          position in the electrical range
     r     = low + (high - low) * s + lin * sin(2 pi s)          output ratio (fraction of Vs)
     V     = clip(r * Vs + noise_v * n, 0, Vs)                   n ~ N(0, 1), seeded
 
 - ``E`` is the sensor's (true) electrical angle. With E = 2 pi the output is a sawtooth over one
   turn; with E < 2 pi it clamps at ``low``/``high`` outside the range, switching between them in
   the middle of the dead zone (the programmable 981HE's clamped output).
+- ``gain`` is the sensor's true output slope relative to the nominal ``(high - low) / E``
+  (a gain error, ~2 % on a real part), about mid-span, which it leaves in place. A HAL that
+  decodes with ``angle = offset + direction * g_cal * E (r - mid) / (high - low)`` is exact when
+  ``g_cal = 1 / gain``.
 - ``lin`` is the independent linearity error: 0 at both ends and at mid-range, +-lin at the
   quarter points. Mid-range (50 %) is therefore exact, which is where the calibration's
   ``offset_rad`` is taken.
@@ -48,6 +52,7 @@ class HallParams:
     center_angle_rad: float = 0.0  # joint angle at which the output is mid-span
     direction: int = 1  # +1: output rises with the joint angle
     electrical_angle_rad: float = TWO_PI
+    gain: float = 1.0  # true output slope / nominal slope, about mid-span
     low_fraction: float = 0.10
     high_fraction: float = 0.90
     linearity_fraction: float = 0.005  # of the supply, peak
@@ -61,6 +66,8 @@ class HallParams:
             raise ValueError(f"direction must be +1 or -1, got {self.direction!r}")
         if not 0 < self.electrical_angle_rad <= TWO_PI + 1e-12:
             raise ValueError("electrical_angle_rad must be in (0, 2 pi]")
+        if not self.gain > 0.0:
+            raise ValueError(f"gain must be > 0, got {self.gain!r}")
         if not 0 < self.low_fraction < self.high_fraction < 1:
             raise ValueError("expected 0 < low_fraction < high_fraction < 1")
 
@@ -69,7 +76,7 @@ class HallSensor981HE:
     """One sensor: joint angle (rad) and supply (V) in, output pin voltage out."""
 
     __slots__ = ("_params", "_noise", "open_wire", "stuck_v", "extra_noise_v", "last_v",
-                 "_dir", "_off", "_hd", "_inv_e", "_lo", "_span", "_lin")
+                 "_dir", "_off", "_hd", "_inv_e", "_lo", "_span", "_lin", "_s0")
 
     def __init__(self, params: HallParams, noise: NoiseStream | None = None) -> None:
         self.params = params
@@ -92,14 +99,15 @@ class HallSensor981HE:
         self._dir = float(p.direction)
         self._off = -p.direction * p.center_angle_rad + 0.5 * e + 0.5 * dead
         self._hd = 0.5 * dead
-        self._inv_e = 1.0 / e
+        self._inv_e = p.gain / e
+        self._s0 = 0.5 * (1.0 - p.gain)
         self._lo = p.low_fraction
         self._span = p.high_fraction - p.low_fraction
         self._lin = p.linearity_fraction
 
     def ratio(self, angle_rad: float) -> float:
         """Noise-free output as a fraction of the supply (healthy sensor)."""
-        s = ((self._dir * angle_rad + self._off) % TWO_PI - self._hd) * self._inv_e
+        s = ((self._dir * angle_rad + self._off) % TWO_PI - self._hd) * self._inv_e + self._s0
         if s < 0.0:
             s = 0.0
         elif s > 1.0:

@@ -12,8 +12,12 @@ Hence (:func:`bridge_sensitivity`)::
 
     sensitivity_v_m = A * Vex * GF * (t / 2) * n_active / 4        [V per 1/m]
 
-The calibration the HAL uses maps volts to *deflection* at the gauge (the paper calibrates the
-gauge in mm). Deflection and curvature at one point are proportional only for one mode shape;
+The calibration the HAL uses maps volts to *deflection* (the paper calibrates the gauge in mm).
+The emulator's truth states the gauge in the calibration jig's terms (``sim_rig.truth``): V per m
+of *midpoint* deflection of the clamped-clamped beam under a static midpoint point load;
+:func:`jig_deflection_per_curvature` is that shape's ``w(0) / w''(x_g)`` (= -L^2/24 at the
+midpoint), which turns the jig gain into this device's V per 1/m (docs/sim-rig-devices.md).
+Older helpers below convert on mode 1's shape instead. Deflection and curvature at one point are proportional only for one mode shape;
 :func:`sensitivity_from_calibration` converts a calibration gain (V/m of deflection) to this
 device's sensitivity for mode 1 of the clamped-clamped beam, ``w_1(x_g) / w_1''(x_g)``, so a pure
 first-mode vibration reads back exactly; higher modes read with their own (different) ratio,
@@ -38,6 +42,7 @@ __all__ = [
     "StrainGaugeAmplifier",
     "bridge_sensitivity",
     "deflection_per_curvature",
+    "jig_deflection_per_curvature",
     "sensitivity_from_calibration",
 ]
 
@@ -66,6 +71,25 @@ def deflection_per_curvature(modes: object, position_m: float, mode: int = 0) ->
             "be calibrated in deflection for this mode"
         )
     return w / k
+
+
+def jig_deflection_per_curvature(length_m: float, position_m: float) -> float:
+    """``w(0) / w''(x_g)`` (m^2) of a clamped-clamped beam of length L under a point load at its
+    midpoint (the calibration jig): ``w(0) = P L^3 / (192 EI)``, ``w''(x) = P (4|x| - L) / (8 EI)``
+    (x from the midpoint), hence ``L^3 / (24 (4 |x_g| - L))``; EI and P cancel.
+
+    The jig's curvature changes sign at ``|x| = L/4`` (the inflection points): a gauge there
+    reads nothing in the jig and cannot be calibrated in it.
+    """
+    half = 0.5 * length_m
+    if not length_m > 0.0 or abs(position_m) > half:
+        raise ValueError(f"gauge position {position_m} m is not on a beam of length {length_m} m "
+                         "(expected |x| <= L/2, 0 = midpoint)")
+    d = 4.0 * abs(position_m) - length_m
+    if abs(d) < 0.02 * length_m:
+        raise ValueError(f"gauge position {position_m} m is (almost) at the jig shape's inflection "
+                         f"point |x| = L/4 = {length_m / 4:g} m: it cannot be calibrated there")
+    return length_m**3 / (24.0 * d)
 
 
 def sensitivity_from_calibration(gain_v_per_m: float, deflection_per_curvature_m2: float) -> float:

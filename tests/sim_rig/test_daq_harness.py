@@ -12,9 +12,8 @@ import pytest
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.errors import DaqError
 
-from coopbeam_rt.configuration import RigConfig, beam_params, load_config
+from coopbeam_rt.configuration import RigConfig, load_config
 from coopbeam_rt.configuration.wiring import WiringConfig, physical_channel, terminal_name
-from coopbeam_rt.model.beam_modes import BeamModes
 from sim_rig.daq import EmulatedSystem, Harness
 from sim_rig.faults import EStopPress, FaultSchedule
 
@@ -28,10 +27,10 @@ def cfg() -> RigConfig:
     return load_config(RIG)
 
 
-def mid_angles(cfg: RigConfig) -> np.ndarray:
-    """Every joint at its Hall sensor's mid-span angle (well inside the limits)."""
-    s = cfg.wiring.calibration.hall.sensors  # type: ignore[union-attr]
-    return np.array([[s[m][j].offset_rad for j in range(3)] for m in range(2)])
+def mid_angles(rig: Harness) -> np.ndarray:
+    """Every joint at its Hall sensor's true mid-span angle (the rig's truth, not the shipped
+    calibration, which is off by the truth's offsets; well inside the limits)."""
+    return np.array([[rig.truth.hall[3 * m + j].offset_rad for j in range(3)] for m in range(2)])
 
 
 class Io:
@@ -80,7 +79,7 @@ class Io:
 def test_sensors_read_back_through_the_channel_map(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
-    q = mid_angles(cfg)
+    q = mid_angles(rig)
     q[1, 2] += math.pi / 4  # arm 2 joint 3: an eighth of a turn up from mid-span
     rig.sense(q, 0.0)
     a1, a2 = io.ai(1), io.ai(2)
@@ -88,7 +87,8 @@ def test_sensors_read_back_through_the_channel_map(cfg: RigConfig) -> None:
     noise = 4 * rig.emulation.hall_noise_v + LSB10
     for role in ("hall_sensors[0]", "hall_sensors[1]", "hall_sensors[2]"):
         assert a1[role] == pytest.approx(2.5, abs=noise)  # mid-span: linearity error is 0 there
-    assert a2["hall_sensors[2]"] == pytest.approx(2.5 + 0.5, abs=noise + lin)  # 4 V per turn
+    # 4 V per turn times the sensor's true slope
+    assert a2["hall_sensors[2]"] == pytest.approx(2.5 + 0.5 * rig.truth.hall[5].gain, abs=noise + lin)
     assert a1["supply_monitor"] == pytest.approx(5.0, abs=LSB10)
     for d in (a1, a2):
         for j in range(3):
@@ -112,7 +112,7 @@ def test_a_miswired_rig_reads_the_wrong_joint(cfg: RigConfig) -> None:
     bad = w.model_copy(update={"devices": (swapped, w.device(2))})
     rig = Harness.from_config(cfg, wiring=bad, seed=1)
     io = Io(rig.system, w)  # the HAL reads the map as shipped
-    q = mid_angles(cfg)
+    q = mid_angles(rig)
     q[0, 0] += 1.0  # only joint 1 moves
     rig.sense(q, 0.0)
     a = io.ai(1)
@@ -124,7 +124,7 @@ def test_estop_cuts_driver_power_on_the_same_step(cfg: RigConfig) -> None:
     press_at = 0.005
     rig = Harness.from_config(cfg, faults=FaultSchedule().at(press_at, EStopPress(), duration_s=0.003))
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
-    q = mid_angles(cfg)
+    q = mid_angles(rig)
     trace = []
     for k in range(12):
         rig.sense(q, 0.0)
@@ -148,11 +148,11 @@ def test_estop_release_then_stop_level_rearms(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
     rig.estop.press()
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     io.task(1, "ao").write([2.5, 2.5])
     assert np.all(rig.drive() == 0.0)
     rig.estop.release()
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     assert rig.drive()[0, 0] == 0.0 and rig.motor_states[0][0] == "brake"
     io.task(1, "ao").write([0.0, 0.0])  # the HAL's safe output: zero magnitude
     rig.drive()
@@ -164,7 +164,7 @@ def test_estop_release_then_stop_level_rearms(cfg: RigConfig) -> None:
 def test_md10c_through_the_counter(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     co = io.task(2, "co")
     assert rig.drive()[1, 2] == 0.0 and rig.motor_states[1][2] == "brake"  # PWM idle low: brake
     co.write_ctr_freq(10e3, 0.25)  # auto-start
@@ -193,7 +193,7 @@ def test_analog_mode_ao_power_up_and_the_usb_unplug_hazard(cfg: RigConfig) -> No
     rig = Harness.from_config(cfg, wiring=w)
     ao = rig.system.create_task()
     ao.add_ao_voltage_chan("Dev1/ao0:1", 0.0, 5.0)
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     assert rig.daq(1).ao_v(0) == 0.0  # USB-6211 AO power-up state
     rig.drive()
     assert rig.motor_states[0][:2] == ["brake", "brake"]  # 0 V = full speed, refused at power-up
@@ -212,7 +212,7 @@ def test_analog_mode_ao_power_up_and_the_usb_unplug_hazard(cfg: RigConfig) -> No
     safe = Harness.from_config(cfg)  # sign-magnitude, as shipped
     ao2 = safe.system.create_task()
     ao2.add_ao_voltage_chan("Dev1/ao0:1", 0.0, 5.0)
-    safe.sense(mid_angles(cfg))
+    safe.sense(mid_angles(safe))
     ao2.write([3.0, 3.0])
     assert safe.drive()[0, 0] != 0.0
     safe.daq(1).remove()
@@ -223,15 +223,19 @@ def test_strain_gauge_through_the_diff_channel(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg, seed=2)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
     cal = cfg.wiring.calibration.strain_gauge  # type: ignore[union-attr]
-    modes = BeamModes.from_fem(beam_params(cfg.plant.beam), n_modes=1, n_elements=cfg.beam_model.n_elements)
-    a = 1.5e-3  # modal amplitude
-    w = a * float(modes.shape(cal.position_m)[0])
-    kappa = a * float(modes.curvature(cal.position_m)[0])
-    rig.sense(mid_angles(cfg), kappa)
+    # the jig's shape (clamped-clamped, midpoint load): midpoint deflection w, curvature at the gauge
+    L, x = cfg.plant.beam.length_m, cal.position_m
+    w = 1.2e-3
+    kappa = w * 24.0 * (4.0 * abs(x) - L) / L**3
+    rig.sense(mid_angles(rig), kappa)
     v = io.ai(1)["strain_gauge"]
-    assert (v - cal.offset_v) / cal.gain_v_per_m == pytest.approx(w, abs=4 * 0.002 / abs(cal.gain_v_per_m))
+    t = rig.truth  # the true gain and offset are in the jig's terms: they read w back
+    assert (v - t.strain_offset_v) / t.strain_gain_v_per_m == pytest.approx(
+        w, abs=4 * 0.002 / abs(t.strain_gain_v_per_m))
+    # the shipped (provisional) calibration does not: its gain was derived for mode 1's shape
+    assert abs((v - cal.offset_v) / cal.gain_v_per_m - w) > 0.1 * w
     rig.strain_common_mode_v = 0.3  # a ground offset at the amplifier: DIFF rejects it
-    rig.sense(mid_angles(cfg), kappa)
+    rig.sense(mid_angles(rig), kappa)
     assert io.ai(1)["strain_gauge"] == pytest.approx(v, abs=0.012)
     rse = rig.system.create_task()
     rse.add_ai_voltage_chan("Dev1/ai7", -10, 10, "RSE")
@@ -242,7 +246,7 @@ def test_strain_gauge_through_the_diff_channel(cfg: RigConfig) -> None:
 def test_ratiometric_hall_against_the_supply_monitor(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg, seed=3)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
-    q = mid_angles(cfg) + 1.0
+    q = mid_angles(rig) + 1.0
     rig.sense(q)
     before = io.ai(2)
     rig.sensor_supply_v[1] = 4.8
@@ -261,7 +265,7 @@ def test_polarity_flips_the_motor_voltage(cfg: RigConfig) -> None:
     md = d2.drivers.md10c.model_copy(update={"polarity": -1})
     d2 = d2.model_copy(update={"drivers": d2.drivers.model_copy(update={"md10c": md})})
     rig = Harness.from_config(cfg, wiring=w.model_copy(update={"devices": (w.device(1), d2)}))
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     co = rig.system.create_task()
     co.add_co_pulse_chan_freq("Dev2/ctr0", 10e3, 0.5)
     co.start()
@@ -276,14 +280,14 @@ def test_harness_needs_the_strain_sensitivity(cfg: RigConfig) -> None:
     with pytest.raises(ValueError, match="strain_sensitivity_v_m"):
         Harness(cfg.wiring)  # type: ignore[arg-type]
     rig = Harness(cfg.wiring, strain_sensitivity_v_m=1.0)  # type: ignore[arg-type]
-    rig.sense(mid_angles(cfg), 2.0)
+    rig.sense(mid_angles(rig), 2.0)
     assert rig.strain.last_v == pytest.approx(2.05, abs=0.01)
 
 
 def test_removed_daq_raises_on_the_next_call_only_for_that_device(cfg: RigConfig) -> None:
     rig = Harness.from_config(cfg)
     io = Io(rig.system, cfg.wiring)  # type: ignore[arg-type]
-    rig.sense(mid_angles(cfg))
+    rig.sense(mid_angles(rig))
     io.ai(2)
     rig.daq(2).remove()
     with pytest.raises(DaqError) as info:
