@@ -30,3 +30,15 @@ def cpu_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"CPU {bad[0]} is not one this process may use "
                                          f"(allowed: {','.join(map(str, sorted(allowed)))})")
     return cpus
+
+
+def seed(text: str) -> int:
+    """``--seed``: the emulator's seed, a non-negative integer (numpy's SeedSequence takes no
+    negative entropy)."""
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v

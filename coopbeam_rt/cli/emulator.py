@@ -1,4 +1,5 @@
-"""``coopbeam-rt emulator serve``: the rig emulator in real time behind an NI-DAQmx gRPC server.
+"""``coopbeam-rt emulator serve``: the rig emulator in real time behind an NI-DAQmx gRPC server;
+``coopbeam-rt emulator truth``: what the emulated rig really is.
 
 Then ``--backend ni --daq grpc://127.0.0.1:PORT`` (``hal.backends.ni.NiIO``) drives the
 emulated rig through the unmodified ``nidaqmx`` package, exactly as it drives the real USB-6211s.
@@ -9,6 +10,14 @@ The first line on stdout says where it listens::
 Tests reach the control channel (faults, e-stop, true state) on the same port
 (``hal.emulator_control.ControlClient``). SIGINT / SIGTERM stop it cleanly: tasks cleared, every
 output at its stopped level, a last line with the final motor voltages, exit 0.
+
+``--seed N`` (default: ``wiring.emulation.seed`` of the config) is the emulator's one seed: it
+selects its truth (``sim_rig.truth.RigTruth``: true motors, link lengths, bases, Hall offsets and
+gains, strain gauge, drawn around ``wiring.emulation.hardware``) and its noise. ``emulator
+truth`` prints that truth (``--json``: flat keys such as ``hall[0].offset_rad``,
+``strain.gain_v_per_m``); ``--write-calibrated-config OUT`` writes a copy of the config with the
+Hall offsets a perfect one-point calibration would give on that truth and the seed pinned, so
+``run --config OUT`` against ``emulator serve --config OUT`` runs calibrated on that rig.
 
 Also runnable as ``python -m coopbeam_rt.cli.emulator serve ...``.
 """
@@ -22,7 +31,7 @@ import sys
 import threading
 from typing import Any, Optional, Sequence
 
-from coopbeam_rt.cli.argtypes import positive_float
+from coopbeam_rt.cli.argtypes import positive_float, seed
 from coopbeam_rt.errors import UserError
 
 DEFAULT_CONFIG = "config/rig.yaml"
@@ -67,6 +76,37 @@ def _add_arguments(serve: argparse.ArgumentParser) -> None:
                        help="grpc.server with a thread pool (default) or grpc.aio")
     serve.add_argument("--workers", type=int, default=2, metavar="N",
                        help="RPC threads of the sync server (default 2, one per device)")
+    _add_seed(serve)
+
+
+def _add_seed(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=seed, default=None, metavar="N",
+                   help="the emulator's seed: selects its truth (`emulator truth`) and its noise "
+                   "(default: wiring.emulation.seed of the config)")
+
+
+def _add_truth_arguments(truth: argparse.ArgumentParser) -> None:
+    truth.add_argument("--config", default=DEFAULT_CONFIG, metavar="FILE",
+                       help=f"rig config with a wiring section (default: {DEFAULT_CONFIG})")
+    _add_seed(truth)
+    truth.add_argument("--json", action="store_true", help="print the truth as JSON on stdout")
+    truth.add_argument("--write-calibrated-config", default=None, metavar="OUT.yaml", dest="calibrated",
+                       help="write a copy of the config whose wiring.calibration.hall offsets are "
+                       "the truth's (a perfect one-point calibration: gains and linearity errors "
+                       "left as they are) and whose wiring.emulation.seed is this seed")
+
+
+def _register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    serve = sub.add_parser("serve", help="serve the emulated USB-6211s over gRPC until SIGINT/SIGTERM",
+                           description="Serve the emulated USB-6211s over gRPC until SIGINT/SIGTERM.")
+    _add_arguments(serve)
+    serve.set_defaults(func=run)
+    truth = sub.add_parser("truth", help="print the true parameters the emulator uses for a seed",
+                           description="Print the emulated rig's truth for a seed: true motors (R, "
+                           "k_t, k_e, friction per joint), link lengths, bases, Hall offsets and gains, "
+                           "the strain gauge's gain and offset (in the calibration jig's terms).")
+    _add_truth_arguments(truth)
+    truth.set_defaults(func=run_truth)
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -78,10 +118,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         "backend drives it through the nidaqmx package (--daq grpc://HOST:PORT).",
     )
     sub = parser.add_subparsers(title="emulator commands", dest="emulator_command", metavar="COMMAND")
-    serve = sub.add_parser("serve", help="serve the emulated USB-6211s over gRPC until SIGINT/SIGTERM",
-                           description="Serve the emulated USB-6211s over gRPC until SIGINT/SIGTERM.")
-    _add_arguments(serve)
-    serve.set_defaults(func=run)
+    _register(sub)
     parser.set_defaults(func=lambda args: _no_command(parser))
 
 
@@ -110,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plant == "rig" and args.pose is not None:
         raise UserError("--pose holds the joints: it needs --plant held (or auto)")
     server = EmulatorServer(cfg, host=args.host, port=args.port, dt_s=args.dt, plant=args.plant, pose=args.pose,
-                            flavour=args.server, workers=args.workers)
+                            flavour=args.server, workers=args.workers, seed=args.seed)
     try:
         port = server.start()
     except (OSError, RuntimeError) as exc:
@@ -147,13 +184,117 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load(path: str):
+    from coopbeam_rt.configuration import ConfigError, load_config
+
+    try:
+        cfg = load_config(path)
+    except ConfigError:
+        raise
+    except OSError as exc:
+        raise UserError(f"{path}: {exc.strerror or exc}") from None
+    if cfg.wiring is None:
+        raise UserError(f"{path}: no wiring section: the emulator needs the channel map")
+    return cfg
+
+
+def run_truth(args: argparse.Namespace) -> int:
+    """Print the truth (table or JSON); optionally write the calibrated copy of the config."""
+    import json
+
+    from sim_rig.truth import RigTruth, TruthError
+
+    cfg = _load(args.config)
+    try:
+        truth = RigTruth.from_config(cfg, args.seed)
+    except TruthError as exc:
+        raise UserError(f"{args.config}: {exc}") from None
+    d = truth.to_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        _truth_table(cfg, d)
+    if args.calibrated is not None:
+        out = write_calibrated_config(args.config, args.calibrated, truth)
+        print(f"calibrated config written to {out} (seed {truth.seed}; Hall offsets = the truth's)",
+              file=sys.stderr)
+    return 0
+
+
+def write_calibrated_config(src: str, dst: str, truth: Any) -> str:
+    """A copy of the config at ``src`` whose Hall offsets are ``truth``'s and whose emulator
+    pins ``truth.seed``, validated before it is written. The rig config itself is never
+    rewritten (DESIGN: tools write copies or calibration files, never the rig config's text)."""
+    from pathlib import Path
+
+    import yaml
+
+    from coopbeam_rt.configuration import ConfigError, validate_config
+
+    s, d = Path(src), Path(dst)
+    if d.exists() and d.resolve() == s.resolve():
+        raise UserError(f"--write-calibrated-config {dst}: that is the config itself; expected "
+                        "another file (the rig config is never rewritten)")
+    data = yaml.safe_load(s.read_text())
+    sensors = data["wiring"]["calibration"]["hall"]["sensors"]
+    for m in range(2):
+        for j in range(3):
+            sensors[m][j] = dict(sensors[m][j], offset_rad=float(truth.hall[3 * m + j].offset_rad))
+    data["wiring"].setdefault("emulation", {})
+    data["wiring"]["emulation"]["seed"] = int(truth.seed)
+    try:
+        validate_config(data, source=str(d))
+    except ConfigError as exc:  # cannot happen for a config that loaded; say so if it does
+        raise UserError(f"the calibrated copy of {src} does not validate: {exc}") from None
+    text = (f"# {s.name} with a perfect one-point Hall calibration for the emulator's truth of "
+            f"seed {truth.seed}\n# (coopbeam-rt emulator truth --write-calibrated-config): "
+            "wiring.calibration.hall offsets = the truth's, wiring.emulation.seed pinned.\n")
+    try:
+        d.write_text(text + yaml.safe_dump(data, sort_keys=False))
+    except OSError as exc:
+        raise UserError(f"--write-calibrated-config {dst}: {exc.strerror or exc}") from None
+    return str(d)
+
+
+def _truth_table(cfg: Any, d: dict) -> None:
+    """The truth as readable tables, each quantity beside the emulator's hardware (its anchor)."""
+    import math
+
+    hw = cfg.wiring.emulation.hardware
+    print(f"emulator truth: seed {d['seed']}, perturbation scale {d['perturbation.scale']:g}")
+    motor_cols = [k.split(".", 1)[1] for k in d if k.startswith("motor[0].")]
+    if motor_cols:
+        short = {"resistance_ohm": "R ohm", "torque_constant_n_m_per_a": "k_t N m/A",
+                 "back_emf_v_s_per_rad": "k_e V s/rad", "gear_ratio": "N",
+                 "coulomb_friction_n_m": "Coulomb N m", "viscous_friction_n_m_s_per_rad": "visc N m s/rad",
+                 "static_friction_n_m": "static N m"}
+        print("\nmotors (friction at the gearbox output; keys motor[i].<name> in --json)")
+        print("  joint  " + "  ".join(f"{short.get(c, c):>14}" for c in motor_cols))
+        for i in range(6):
+            vals = "  ".join(f"{d[f'motor[{i}].{c}']:>14.6g}" for c in motor_cols)
+            print(f"  {i // 3 + 1}.{i % 3 + 1}    {vals}")
+    print("\nHall sensors                offset_rad   (vs hardware, deg)         gain   linearity")
+    for i in range(6):
+        off = d[f"hall[{i}].offset_rad"]
+        anchor = hw.hall.sensors[i // 3][i % 3].offset_rad
+        print(f"  hall[{i}] (arm {i // 3 + 1} joint {i % 3 + 1})  {off:>10.6f}   {math.degrees(off - anchor):>+17.3f}"
+              f"   {d[f'hall[{i}].gain']:>10.6f}   {d[f'hall[{i}].linearity_fraction']:>9.4f}")
+    if "arm[0].link[0].length_m" in d:
+        print("\nlink lengths (m)")
+        for a in range(2):
+            print(f"  arm {a + 1}   " + "  ".join(f"{d[f'arm[{a}].link[{j}].length_m']:.6f}" for j in range(3)))
+        print("bases (m)")
+        for a in range(2):
+            print(f"  arm {a + 1}   ({d[f'base[{a}].x_m']:.6f}, {d[f'base[{a}].y_m']:.6f})")
+    print(f"\nstrain gauge (jig terms)   gain {d['strain.gain_v_per_m']:.4f} V/m of midpoint deflection, "
+          f"offset {d['strain.offset_v']:.5f} V")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``python -m coopbeam_rt.cli.emulator serve ...`` (before it is registered in the CLI)."""
     parser = argparse.ArgumentParser(prog="coopbeam-rt emulator")
     sub = parser.add_subparsers(dest="emulator_command", metavar="COMMAND")
-    serve = sub.add_parser("serve", help="serve the emulated USB-6211s over gRPC")
-    _add_arguments(serve)
-    serve.set_defaults(func=run)
+    _register(sub)
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)

@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coopbeam_rt.cli.argtypes import cpu_list, positive_float
+from coopbeam_rt.cli.argtypes import cpu_list, positive_float, seed
 from coopbeam_rt.errors import UserError
 from hal.backends import BACKENDS
 
@@ -41,7 +41,10 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
                    "DIR/<run>/telemetry.rrd)")
     p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
                    help="each run writes DIR/<time>/summary.json and config.yaml")
-    p.add_argument("--seed", type=int, default=None, help="emulator seed (sim)")
+    p.add_argument("--seed", type=seed, default=None, metavar="N",
+                   help="--backend sim: the emulator's seed, which selects its truth (true motors, "
+                   "geometry, sensor offsets and gains: `coopbeam-rt emulator truth`) and its noise "
+                   "(default: wiring.emulation.seed of the config)")
     p.add_argument("--cpus", type=cpu_list, default=None, metavar="N[,N...]",
                    help="wall clock: the CPUs the loop is pinned to (default: the last allowed one; "
                    "the telemetry process gets the others)")
@@ -81,6 +84,9 @@ def execute(args: argparse.Namespace, print_table: bool = False) -> int:
         cfg = load_config(args.config)
         if cfg.wiring is None or cfg.actuation is None:
             raise UserError(f"{args.config}: the daemon needs wiring and actuation sections (see config/rig.yaml)")
+        if args.seed is not None and args.backend != "sim":
+            raise UserError("--seed applies to --backend sim only (an emulator behind --daq takes "
+                            "`coopbeam-rt emulator serve --seed N`)")
         clock = args.clock or ("lockstep" if args.backend == "sim" else "wall")
         if clock == "lockstep" and args.backend != "sim":
             raise UserError("--clock lockstep needs --backend sim (real hardware runs on the wall clock)")

@@ -34,7 +34,9 @@ def open_backend(name: str, cfg: "RigConfig", *, daq: Optional[str] = None,
                  seed: Optional[int] = None, emulator_cfg: "Optional[RigConfig]" = None) -> "tuple[RigIO, Any]":
     """(the backend's RigIO, unconfigured; the in-process emulated rig or None).
 
-    ``sim``: a fresh :class:`sim_rig.rig.EmulatedRig` (``seed`` for its noise; ``emulator_cfg``
+    ``sim``: a fresh :class:`sim_rig.rig.EmulatedRig` (``seed``: the emulator's one seed, which
+    selects its truth -- true motors, geometry, Hall offsets and gains, strain gauge -- and its
+    noise and fault jitter; None: ``wiring.emulation.seed`` of the emulator's config; ``emulator_cfg``
     to give the emulator a config of its own, e.g. with scheduled faults) and the HAL on its
     emulated USB-6211s. ``ni``: the nidaqmx HAL, on the local driver or, with ``daq``, over gRPC.
     ValueError for an unknown name, a ``daq`` on ``sim`` or a malformed ``daq``;

@@ -57,12 +57,14 @@ def held_pose(cfg: RigConfig) -> np.ndarray:
 PLANTS = ("auto", "rig", "held")
 
 
-def make_emulator(cfg: RigConfig, plant: str = "auto", pose: Optional[Any] = None) -> tuple[Harness, Plant]:
+def make_emulator(cfg: RigConfig, plant: str = "auto", pose: Optional[Any] = None,
+                  seed: Optional[int] = None) -> tuple[Harness, Plant]:
     """The harness and plant the server runs.
 
     ``"rig"``: :class:`sim_rig.rig.EmulatedRig` (the full plant; its harness); ``"held"``: a
     harness whose joints are held at ``pose`` (default :func:`held_pose`) and that integrates
     nothing; ``"auto"``: the rig if ``sim_rig.rig`` is there and no pose is given, else held.
+    ``seed``: the emulator's seed (its truth and noise; default ``wiring.emulation.seed``).
     """
     if plant not in PLANTS:
         raise ValueError(f"plant must be one of {PLANTS}, not {plant!r}")
@@ -71,9 +73,9 @@ def make_emulator(cfg: RigConfig, plant: str = "auto", pose: Optional[Any] = Non
     if plant == "rig":
         from sim_rig.rig import EmulatedRig
 
-        rig = EmulatedRig(cfg)
+        rig = EmulatedRig(cfg, seed=seed)
         return rig.harness, RigPlant(rig)
-    return Harness.from_config(cfg), HeldPose(held_pose(cfg) if pose is None else pose)
+    return Harness.from_config(cfg, seed=seed), HeldPose(held_pose(cfg) if pose is None else pose)
 
 
 class EmulatorServer:
@@ -91,6 +93,7 @@ class EmulatorServer:
         harness: Optional[Harness] = None,
         flavour: str = "sync",
         workers: int = DEFAULT_WORKERS,
+        seed: Optional[int] = None,
     ) -> None:
         if cfg.wiring is None:
             raise ValueError("the config has no wiring section: the emulator needs the channel map")
@@ -101,7 +104,7 @@ class EmulatorServer:
         self.flavour = flavour
         self.workers = int(workers)
         if isinstance(plant, str):
-            h, model = make_emulator(cfg, plant, pose)
+            h, model = make_emulator(cfg, plant, pose, seed=seed)
             if harness is not None:  # a given harness (e.g. mis-wired on purpose) with a held pose
                 h, model = harness, HeldPose(held_pose(cfg) if pose is None else pose)
         else:
