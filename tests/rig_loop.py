@@ -22,10 +22,11 @@ class RigLoop:
 
 
 def build(cfg, vfc: Any = "config", *, seed: int | None = None, feedback: str = "ls",
-          estimator: dict | None = None) -> RigLoop:
+          estimator: dict | None = None, truth: Any = None) -> RigLoop:
     """Emulated rig, its HAL (active), the config's per-arm FATACs on the nominal model with
     ``vfc`` as the vibration law ("config": the config's; None: none; else that object), the
-    drive model and an estimator (``estimator``: its keyword arguments)."""
+    drive model and an estimator (``estimator``: its keyword arguments). ``truth``: the
+    emulator's (``sim_rig.truth.RigTruth``; default: drawn from the seed)."""
     from coopbeam_rt import factory
     from coopbeam_rt.configuration import system_params
     from coopbeam_rt.control.cooperative import CooperativeController
@@ -34,7 +35,7 @@ def build(cfg, vfc: Any = "config", *, seed: int | None = None, feedback: str = 
     from hal.frame import Command
     from sim_rig.rig import EmulatedRig
 
-    rig = EmulatedRig(cfg, seed=seed)
+    rig = EmulatedRig(cfg, seed=seed, truth=truth)
     io = SimIO(cfg, rig.system).configure()
     io.activate()
     dt = cfg.simulation.dt_s

@@ -61,14 +61,15 @@ def config_with(cfg, changes: dict):
 
 def run_rig(cfg, *, printed_sign: bool = False, feedback: str = "ls", vfc: bool = True,
             hold_s: float = HOLD_S, drive_speed: str = "reference", estimator: dict | None = None,
-            turns: float = 1.0, seed: int | None = None) -> dict:
+            turns: float = 1.0, seed: int | None = None, truth=None) -> dict:
     """One lockstep run: hold the start pose, then ``turns`` turns of the configured circle.
 
     ``drive_speed``: the speed DriveModel.duty feeds the back-EMF forward with: "reference"
     (``ctl.qd_des``, the design), "measured" (the estimator's rates) or "none".
     ``estimator``: keyword arguments for Estimator (filter cut-offs, order, fusion).
     """
-    loop = rig_loop.build(cfg, "config" if vfc else None, seed=seed, feedback=feedback, estimator=estimator)
+    loop = rig_loop.build(cfg, "config" if vfc else None, seed=seed, feedback=feedback, estimator=estimator,
+                          truth=truth)
     rig, io, ctl, drive, est, cmd, dt = loop.rig, loop.io, loop.ctl, loop.drive, loop.est, loop.cmd, loop.dt
     if printed_sign:  # eq. (51) as printed: W' = +Q^-1 Z s (right only for e = X_d - X)
         for f in ctl.fatacs:
@@ -136,14 +137,25 @@ def _fmt(r) -> str:
 
 
 def test_tracks_the_section6_circle_within_table6(chosen) -> None:
-    """The shipped config tracks the circle no worse than the paper's hardware (true pose);
-    measured 0.50 / 0.42 / 0.09 of Table 6, so 0.6 also guards against regressions."""
+    """The shipped config tracks the circle no worse than the paper's hardware (true pose) on
+    the honest emulator (its truth drawn from the default seed: motors, geometry and Hall
+    offsets off what the controller and the shipped calibration believe); measured 0.71 / 0.49
+    / 0.40 of Table 6."""
     r = chosen
     assert np.all(r["rmse"] <= TABLE6), _fmt(r)
-    assert np.all(r["rmse"] <= 0.6 * TABLE6), _fmt(r)
     assert np.all(r["rmse_est"] <= 0.3 * TABLE6), _fmt(r)  # what the controller sees: ~1 mm
     assert r["saturation"] < 0.01, _fmt(r)
     assert r["deflection_rms"] < 0.5e-3  # the static sag is 0.30 mm
+
+
+def test_tracks_the_circle_tightly_on_the_exact_emulator(cfg) -> None:
+    """Regression guard of the controller alone: on the exact emulator (truth = the emulator's
+    hardware, which the shipped calibration and actuation match) the errors left are the
+    controller's and the plant/nominal mass mismatch; measured 0.50 / 0.42 / 0.09 of Table 6."""
+    from sim_rig.truth import RigTruth
+
+    r = run_rig(cfg, truth=RigTruth.from_config(cfg, scale=0.0))
+    assert np.all(r["rmse"] <= 0.6 * TABLE6), _fmt(r)
 
 
 def test_printed_update_sign_does_worse(cfg, chosen) -> None:
