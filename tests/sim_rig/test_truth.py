@@ -248,3 +248,23 @@ def test_a_bad_seed_is_a_usage_error_without_a_traceback(tmp_path: Path) -> None
         errors = [line for line in r.stderr.splitlines() if "error:" in line]
         assert len(errors) == 1 and "--seed" in errors[0] and "non-negative integer" in errors[0], r.stderr
         assert "Traceback" not in r.stderr
+
+
+def test_a_static_friction_field_is_perturbed_by_name_and_moves_nothing_else(cfg: RigConfig, monkeypatch) -> None:
+    """The breakaway field another branch adds to MotorParams: perturbed like the other friction
+    fields once it exists, and its arrival does not reshuffle the rest of the truth."""
+    import sim_rig.truth as truth_mod
+
+    @dataclasses.dataclass(frozen=True)
+    class WithStatic(MotorParams):
+        static_friction: float = 0.4
+
+    before = RigTruth.from_config(cfg, 6).to_dict()
+    assert not any("static_friction" in k for k in before)
+    monkeypatch.setattr(truth_mod, "MotorParams", WithStatic)
+    t = RigTruth.from_config(cfg, 6)
+    band = cfg.wiring.emulation.perturbation.friction_fraction  # type: ignore[union-attr]
+    for m in t.motors:  # type: ignore[union-attr]
+        assert _in_band(m.static_friction / 0.4 - 1.0, band)
+    after = t.to_dict()
+    assert {k: v for k, v in after.items() if "static_friction" not in k} == before
