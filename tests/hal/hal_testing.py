@@ -10,6 +10,7 @@ import selectors
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,22 @@ from sim_rig.daq.grpc import ControlService, EmulatorProcess, make_emulator
 from sim_rig.daq.grpc.control import ControlError
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "config" / "rig.yaml"
+SHIPPED = ROOT / "config" / "rig.yaml"
+
+
+def _exact_config() -> Path:
+    """config/rig.yaml with the exact emulator (``perturbation.scale: 0``: its sensors are what
+    the shipped calibration says). The HAL tests check that the HAL decodes the pins through a
+    calibration that matches the sensors; the truth's perturbation is sim_rig's (test_truth)."""
+    text = SHIPPED.read_text()
+    exact, n = re.subn(r"(?m)^(\s+scale:) 1\.0\b", r"\1 0.0", text)
+    assert n == 1, "rig.yaml's wiring.emulation.perturbation.scale moved"
+    path = Path(tempfile.mkdtemp(prefix="coopbeam-hal-")) / "rig-exact.yaml"
+    path.write_text(exact)
+    return path
+
+
+CONFIG = _exact_config()
 
 
 # --- the emulator CLI ----------------------------------------------------------------------------
