@@ -59,7 +59,7 @@ class Emulated:
     open_tasks: Callable[[], list[str]]
 
 
-@pytest.fixture(scope="module", params=["sim", "ni"])
+@pytest.fixture(scope="module", params=["sim", pytest.param("ni", marks=pytest.mark.hil)])
 def emulated(request: pytest.FixtureRequest, cfg) -> Iterator[Emulated]:
     if request.param == "sim":
         harness, em, ctl = start_local_emulator(cfg)

@@ -24,6 +24,8 @@ from hal.base import HalError, State
 from hal.frame import Command
 from sim_rig.daq.grpc import held_pose
 
+pytestmark = pytest.mark.hil  # the ni backend over gRPC against an emulated DAQ server
+
 DEVICE_REMOVED = -200045
 
 

@@ -1,0 +1,180 @@
+"""Closed-loop HIL, end to end, N consecutive runs: the two commands a new user types.
+
+    python benchmarks/bench_hil.py [--runs 20] [--rate HZ ...] [--config FILE] [--seed N]
+                                   [--wait S] [--shared-emulator] [--json] [--out DIR]
+
+Per run (issue 10 item 2)::
+
+    coopbeam-rt emulator serve --config FILE --port P [--seed N] &    # its own process, real time
+    (wait --wait seconds: the arms must stay at rest, unpowered)
+    coopbeam-rt run --config FILE --backend ni --daq grpc://127.0.0.1:P --rate HZ --telemetry off
+
+A run *fails* unless the daemon exits 0, ends STOPPED with no fault, and its RMSE against the
+emulator's truth (``rmse_true_m_m_rad``) is within the paper's hardware Table 6. Each run gets a
+fresh emulator (the arms at rest at the start pose, as after a power-up) unless
+``--shared-emulator`` (one emulator for every run: each starts where the last one ended).
+Several ``--rate`` values run the same series at each rate (the highest rate without a failure
+is reported). Wall-clock figures on a shared machine: the load average is printed beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import selectors
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE6 = (6.108e-3, 7.392e-3, 1.510e-2)  # the paper's hardware RMSE: x, y (m), theta (rad)
+CLI = [sys.executable, "-m", "coopbeam_rt.cli"]
+
+
+def start_emulator(config: Path, seed: Optional[int]) -> tuple[subprocess.Popen, int]:
+    cmd = [*CLI, "emulator", "serve", "--config", str(config), "--port", "0"]
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdin=subprocess.DEVNULL)
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    if not sel.select(timeout=60):
+        p.kill()
+        raise RuntimeError("the emulator did not start within 60 s")
+    line = p.stdout.readline()
+    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
+    if m is None:
+        p.kill()
+        raise RuntimeError(f"emulator: unexpected first line {line!r}: {p.stderr.read()}")
+    return p, int(m.group(1))
+
+
+def stop_emulator(p: subprocess.Popen) -> int:
+    p.send_signal(signal.SIGTERM)
+    try:
+        p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return p.returncode
+
+
+def one_run(config: Path, port: int, rate: float, out: Path, extra: list[str]) -> dict[str, Any]:
+    cmd = [*CLI, "run", "--config", str(config), "--backend", "ni", "--daq", f"grpc://127.0.0.1:{port}",
+           "--rate", f"{rate:g}", "--telemetry", "off", "--out", str(out / "runs"),
+           "--state-dir", str(out / "state"), *extra]
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    wall = time.monotonic() - t0
+    try:
+        s = json.loads(p.stdout)
+    except json.JSONDecodeError:
+        s = {}
+    true = s.get("rmse_true_m_m_rad")
+    ok = (p.returncode == 0 and s.get("final_state") == "STOPPED" and not s.get("faults")
+          and true is not None and all(v <= b for v, b in zip(true, TABLE6)))
+    timing = s.get("timing", {})
+    return {
+        "ok": bool(ok),
+        "exit": p.returncode,
+        "final_state": s.get("final_state"),
+        "faults": s.get("faults"),
+        "refused": s.get("refused"),
+        "rmse_true_m_m_rad": true,
+        "rmse_est_m_m_rad": [s.get("rmse_x_m"), s.get("rmse_y_m"), s.get("rmse_theta_rad")],
+        "io_p50_us": timing.get("io", {}).get("p50_us"),
+        "io_p99_us": timing.get("io", {}).get("p99_us"),
+        "lateness_p99_us": timing.get("lateness", {}).get("p99_us"),
+        "overruns": timing.get("overruns"),
+        "ticks": s.get("ticks"),
+        "wall_s": round(wall, 2),
+        "stderr_tail": None if ok else p.stderr.strip().splitlines()[-3:],
+    }
+
+
+def series(config: Path, rate: float, runs: int, seed: Optional[int], wait_s: float, shared: bool,
+           out: Path, extra: list[str], progress: bool) -> dict[str, Any]:
+    results = []
+    emu = None
+    try:
+        for k in range(runs):
+            if emu is None:
+                emu = start_emulator(config, seed)
+                time.sleep(wait_s)
+            p, port = emu
+            r = one_run(config, port, rate, out / f"{rate:g}hz-{k:02d}", extra)
+            results.append(r)
+            if progress:
+                true = r["rmse_true_m_m_rad"]
+                print(f"  {rate:g} Hz run {k + 1}/{runs}: {'ok  ' if r['ok'] else 'FAIL'} {r['final_state']} "
+                      f"true RMSE {' / '.join(f'{v:.2e}' for v in true) if true else 'none'}"
+                      f"{'' if r['ok'] else ' ' + str(r['faults'] or r['refused'] or r['stderr_tail'])}",
+                      file=sys.stderr, flush=True)
+            if not shared:
+                stop_emulator(p)
+                emu = None
+    finally:
+        if emu is not None:
+            stop_emulator(emu[0])
+    trues = [r["rmse_true_m_m_rad"] for r in results if r["rmse_true_m_m_rad"]]
+    agg = {}
+    if trues:
+        for i, axis in enumerate(("x_m", "y_m", "theta_rad")):
+            vals = sorted(t[i] for t in trues)
+            agg[f"rmse_true_{axis}"] = {"median": vals[len(vals) // 2], "max": vals[-1]}
+    return {"rate_hz": rate, "runs": runs, "failures": sum(not r["ok"] for r in results),
+            "consecutive_ok": next((k for k, r in enumerate(results) if not r["ok"]), len(results)),
+            **agg, "results": results}
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_hil.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--rate", type=float, action="append", default=None, metavar="HZ",
+                    help="loop rate (repeat for several; default 100)")
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "rig.yaml")
+    ap.add_argument("--seed", type=int, default=None, help="the emulator's truth seed (default: the config's)")
+    ap.add_argument("--wait", type=float, default=2.0, metavar="S",
+                    help="seconds between the emulator's start and the daemon's (default 2)")
+    ap.add_argument("--shared-emulator", action="store_true")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directories (default: a temp dir)")
+    ap.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    ap.add_argument("run_args", nargs="*", help="extra arguments for coopbeam-rt run (after --)")
+    a = ap.parse_args(argv)
+    if a.runs < 1:
+        ap.error("--runs: expected at least 1")
+    rates = a.rate or [100.0]
+    out = a.out or Path(tempfile.mkdtemp(prefix="bench_hil-"))
+    t0 = time.monotonic()
+    report = {"config": str(a.config), "seed": a.seed, "wait_s": a.wait, "shared_emulator": a.shared_emulator,
+              "load_avg_start": os.getloadavg(), "table6_m_m_rad": TABLE6, "series": []}
+    for rate in rates:
+        report["series"].append(series(a.config, rate, a.runs, a.seed, a.wait, a.shared_emulator, out,
+                                       a.run_args, progress=True))
+    report["load_avg_end"] = os.getloadavg()
+    report["wall_s"] = round(time.monotonic() - t0, 1)
+    clean = [s["rate_hz"] for s in report["series"] if s["failures"] == 0]
+    report["highest_rate_without_failure_hz"] = max(clean) if clean else None
+    if a.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for s in report["series"]:
+            line = f"{s['rate_hz']:g} Hz: {s['runs'] - s['failures']}/{s['runs']} ok"
+            for axis in ("x_m", "y_m", "theta_rad"):
+                k = f"rmse_true_{axis}"
+                if k in s:
+                    line += f"  {axis} median {s[k]['median']:.2e} max {s[k]['max']:.2e}"
+            print(line)
+        print(f"load average {report['load_avg_start']} -> {report['load_avg_end']}; {report['wall_s']} s")
+    return 0 if all(s["failures"] == 0 for s in report["series"]) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
