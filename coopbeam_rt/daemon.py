@@ -17,6 +17,13 @@ planned motion out of reach (``reachability``); a pressed e-stop or implausible 
 FAULT. Every state change goes to systemd (STATUS=), to the recording (an event) and, for
 FAULT/ESTOP, to the state directory. Any exception ends in FAULT with safe outputs and a
 summary; shutdown keeps pinging systemd's watchdog while it waits.
+
+The loop never reads the plant's truth (DESIGN). It keeps its start on the clock the emulator
+stamps its truth record with (``_t_start``) and the trajectory; after the loop, the HAL closed
+and the outputs safe, ``_truth_score`` fetches the emulator's record of the run's window (the
+in-process rig's, or over the control channel of the ``--daq`` server) and scores the true
+midpoint against X_d there (:mod:`coopbeam_rt.truth_scoring`): ``rmse_true_m_m_rad`` in the
+summary, and ``rmse_true_source`` saying where it came from or why there is none.
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ from coopbeam_rt.latch_store import LatchStore
 from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
 from coopbeam_rt.run_metrics import RunMetrics
+from coopbeam_rt.truth_scoring import TruthScore
 from coopbeam_rt.safety import SafetyLatch, State, Transition
 from hal.base import HalError
 from hal.frame import Command
@@ -60,6 +68,12 @@ NI_RATE_HZ = 100.0
 TELEMETRY_DRAIN_S = 10.0
 #: closing the HAL (safe outputs, then the tasks) over gRPC: two devices, a few deadline-bound calls
 HAL_CLOSE_BUDGET_S = 5.0
+#: the truth fetch after the run, per control-channel call (a real NI device server answers
+#: UNIMPLEMENTED at once; a dead server must not hold up the summary)
+TRUTH_RPC_TIMEOUT_S = 2.0
+#: at most this many truth rows are scored (a longer record is decimated evenly): X_d is
+#: evaluated per row in Python, ~1 s per 100 000 rows
+TRUTH_MAX_ROWS = 200_000
 
 
 class StartRefused(UserError):
@@ -180,6 +194,9 @@ class Daemon:
         self._frame = None  # the last sensor frame (the fault tick's telemetry row)
         self._stopping_sent = False  # STOPPING=1 went to systemd
         self._x_des = (0.0, 0.0, 0.0)  # this tick's X_d (telemetry, metrics)
+        # the loop's start on the clock the emulator's truth record is stamped with (monotonic
+        # on the wall clock, the virtual time in lockstep); None until the loop starts
+        self._t_start: Optional[float] = None
         self._ramp_t0: Optional[float] = None  # start of the STOPPING ramp
         self.run_dir = new_run_dir(opts.out_dir)
         # the summary's RMSE and deflection as running sums: constant memory however long the
@@ -446,6 +463,7 @@ class Daemon:
             clock = WallClock(dt, o.overrun, spin_s=min(o.spin_s, 0.5 * dt))
             if self.rig is not None:  # the in-process emulator steps inside each tick
                 rig_step = self.rig.step
+                self.rig.clock = time.monotonic  # its truth record on the wall clock, as the HAL's
             if o.realtime:
                 try:
                     from coopbeam_rt.rt.realtime import configure_realtime
@@ -457,11 +475,15 @@ class Daemon:
         self.latch.start()
         self._ramp_t0 = None
         clock.start()
+        # trajectory time tau = (truth stamp) - _t_start. Wall clock: the deadlines' anchor, on
+        # time.monotonic (RigIO.clock; the emulator server's stamps, same host). Lockstep: the
+        # HAL's clock is the loop's virtual time (0 here), which the in-process rig's clock (its
+        # plant time, from 0 at its reset) follows period by period
+        self._t_start = clock.t0 if isinstance(clock, WallClock) else self.hal.clock()
         stats = self.stats
         est, hal, latch, cmd = self.estimator, self.hal, self.latch, self.cmd
         perf = time.perf_counter
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
-        plant = self.rig.plant if self.rig is not None else None
         metrics = self.metrics
         io_stall_s = o.io_stall_s
         next_report = o.report_s if o.report_s > 0 else math.inf
@@ -506,8 +528,7 @@ class Daemon:
             x_des = self._x_des
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
-            metrics.add(t, x_des, est.midpoint_rows, frame.deflection,
-                        plant.midpoint() if plant is not None else None)
+            metrics.add(t, x_des, est.midpoint_rows, frame.deflection)  # no truth in the loop
             if latch.state is State.STOPPED:
                 break
             self.pinger.poll(t)
@@ -552,6 +573,60 @@ class Daemon:
         return None if reason is None else (reason, False)
 
     # --- summary ----------------------------------------------------------------------------
+    def _truth_score(self) -> "tuple[Optional[TruthScore], str]":
+        """After the loop (outputs safe): the run scored against the emulator's truth record over
+        the estimate's window (RunMetrics: ``track_from_s`` to the last tick scored), and a line
+        saying where the truth came from, or why there is none. Never raises."""
+        from coopbeam_rt.truth_scoring import score_truth
+
+        m = self.metrics
+        if self._t_start is None or not m.tracked:
+            return None, "none: no tracked window (the loop scored no tick after the approach)"
+        grpc_target = getattr(self.hal, "grpc_target", None)
+        if self.rig is None and grpc_target is None:
+            return None, "none: a real rig (local NI-DAQmx) has no truth record"
+        duration = self._duration()
+        trajectory = self.trajectory
+
+        def x_des(tau: float) -> Sequence[float]:
+            return trajectory.sample_rows(min(tau, duration))[0]
+
+        tol = 1e-9
+        t0, t1 = self._t_start + m.track_from_s - tol, self._t_start + m.last_t + tol
+        try:
+            if self.rig is not None:
+                rec = self.rig.truth
+                w = rec.window(t0, t1, stride=max(1, -(-len(rec) // TRUTH_MAX_ROWS)))
+                t_s, mid, period = w.rows[:, 0], w.rows[:, 1:4], self.dt  # the rig steps by the loop period
+                source = "in-process emulator record"
+                incomplete = not w.complete
+            else:
+                import grpc
+
+                from hal.emulator_control import ControlClient
+
+                try:
+                    with ControlClient(grpc_target, timeout_s=TRUTH_RPC_TIMEOUT_S) as client:
+                        got = client.truth(t0, t1, max_rows=TRUTH_MAX_ROWS)
+                except grpc.RpcError as exc:
+                    code = exc.code() if callable(getattr(exc, "code", None)) else None
+                    if code == grpc.StatusCode.UNIMPLEMENTED:
+                        return None, (f"none: the DAQ server at {grpc_target} does not serve the emulator's "
+                                      "control channel (a real NI gRPC device server has no truth)")
+                    return None, f"none: the truth fetch from {grpc_target} failed: {code}: {exc.details()}"
+                t_s, mid, period = got.t_s, got.midpoint, got.dt_s
+                source = f"emulator truth record over the control channel ({grpc_target})"
+                incomplete = got.status in ("partial", "evicted")
+            score = score_truth(t_s, mid, x_des, self._t_start, m.track_from_s, m.last_t,
+                                period_s=period, tolerance_s=tol)
+        except Exception as exc:  # noqa: BLE001 - the run is over and safe; the score is a report
+            log.exception("scoring against the emulator's truth")
+            return None, f"none: scoring failed: {type(exc).__name__}: {exc}"
+        if score.rmse is None:
+            why = score.reason + (" (the record's start was evicted)" if incomplete else "")
+            return score, f"none: {source}: {why}"
+        return score, source
+
     def _summary(self, t_wall0: float) -> dict:
         o, m = self.opts, self.metrics
         rmse = m.rmse
@@ -577,8 +652,13 @@ class Daemon:
             "telemetry": {"sink": self.opts.telemetry, **(self.telemetry_stats or {})},
             "run_dir": str(self.run_dir),
         }
-        if m.rmse_true is not None:
-            summary["rmse_true_m_m_rad"] = m.rmse_true
+        score, source = self._truth_score()
+        if score is not None and score.rmse is not None:
+            summary["rmse_true_m_m_rad"] = score.rmse
+            summary["rmse_true_samples"] = score.samples
+            # how far the score can move with the record's stamps up to one period off
+            summary["rmse_true_alignment_bound_m_m_rad"] = score.alignment_bound
+        summary["rmse_true_source"] = source
         if self.rig is not None:
             summary["emulator_true_midpoint_m"] = [float(v) for v in self.rig.plant.midpoint()]
             # what the emulated drivers put on the motors after the daemon closed the HAL

@@ -5,6 +5,11 @@ memory without bound (and, under ``mlockall``, fault in fresh pages inside ticks
 deflection peak and RMS are sums, so they are kept as running sums of floats instead; the
 result equals :func:`coopbeam_rt.simulation.metrics.rmse` on the stored series to rounding
 (tests/test_run_metrics.py).
+
+Only what the loop knows goes in: the estimate, X_d, the measured deflection. The true pose is
+not read in the loop (DESIGN); the run is scored against the emulator's truth record after the
+loop (:mod:`coopbeam_rt.truth_scoring`) over the window this class defines: tick times from
+``track_from_s`` to ``last_t``, the last tick added.
 """
 
 from __future__ import annotations
@@ -14,22 +19,21 @@ from collections.abc import Sequence
 
 
 class RunMetrics:
-    """RMSE of the midpoint estimate (and, on the emulator, of the true midpoint) against X_d
-    from ``track_from_s`` on (after the approach); peak and RMS deflection over the whole run."""
+    """RMSE of the midpoint estimate against X_d from ``track_from_s`` on (after the approach);
+    peak and RMS deflection over the whole run; ``last_t`` the last tick time added."""
 
     def __init__(self, track_from_s: float) -> None:
         self.track_from_s = float(track_from_s)
         self.ticks = 0
         self.tracked = 0
         self._se = [0.0, 0.0, 0.0]  # sum of squared (estimate - X_d)
-        self._se_true = [0.0, 0.0, 0.0]  # sum of squared (true - X_d)
-        self.true_ticks = 0
+        self.last_t = math.nan  # the last tick's time (the scored window's end, once tracked)
         self._d2 = 0.0
         self.deflection_peak = 0.0
 
-    def add(self, t: float, x_des: Sequence[float], x_est: Sequence[float], deflection: float,
-            x_true: Sequence[float] | None = None) -> None:
+    def add(self, t: float, x_des: Sequence[float], x_est: Sequence[float], deflection: float) -> None:
         self.ticks += 1
+        self.last_t = t
         d = float(deflection)
         self._d2 += d * d
         if abs(d) > self.deflection_peak or d != d:  # NaN propagates to the peak
@@ -41,24 +45,11 @@ class RunMetrics:
         for k in range(3):
             e = float(x_est[k]) - float(x_des[k])
             se[k] += e * e
-        if x_true is not None:
-            self.true_ticks += 1
-            st = self._se_true
-            for k in range(3):
-                e = float(x_true[k]) - float(x_des[k])
-                st[k] += e * e
 
     @property
     def rmse(self) -> list[float]:
         """(x, y, theta) RMSE of the estimate after the approach; NaN before any tracked tick."""
         return [math.sqrt(v / self.tracked) if self.tracked else math.nan for v in self._se]
-
-    @property
-    def rmse_true(self) -> list[float] | None:
-        """The same for the true midpoint (None unless every tracked tick had one)."""
-        if not self.tracked or self.true_ticks != self.tracked:
-            return None
-        return [math.sqrt(v / self.tracked) for v in self._se_true]
 
     @property
     def deflection_rms(self) -> float:

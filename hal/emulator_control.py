@@ -9,15 +9,40 @@ hardware) and knows only the wire format, not the emulator's code.
 
 from __future__ import annotations
 
+import base64
 import json
+from dataclasses import dataclass
 from typing import Any, Optional
 
 import grpc
+import numpy as np
 
-__all__ = ["ControlClient", "METHOD"]
+__all__ = ["ControlClient", "METHOD", "TRUTH_COLUMNS", "TruthSamples"]
 
 # The wire name of the method (sim_rig.daq.grpc.control.METHOD serves it; a test pins both).
 METHOD = "/coopbeam.EmulatorControl/Call"
+#: the truth record's columns on the wire (sim_rig.truth_record.COLUMNS; a test pins both)
+TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "theta_rad", "w_mid_m", "w_gauge_m")
+
+
+@dataclass(frozen=True)
+class TruthSamples:
+    """The emulator's truth in a window, decoded: ``t_s`` (n,) on the emulator host's monotonic
+    clock, ``midpoint`` (n, 3) true x m, y m, theta rad, ``w_mid_m`` / ``w_gauge_m`` (n,) beam
+    deflection at the midpoint and the gauge. ``status``: "ok", "partial" (the window's start
+    was evicted), "evicted", "empty" (sim_rig.daq.grpc.control ``truth``)."""
+
+    t_s: np.ndarray
+    midpoint: np.ndarray
+    w_mid_m: np.ndarray
+    w_gauge_m: np.ndarray
+    status: str
+    stride: int
+    window_rows: int
+    oldest_s: Optional[float]
+    newest_s: Optional[float]
+    dt_s: float
+    span_s: float
 
 
 class ControlClient:
@@ -52,6 +77,36 @@ class ControlClient:
 
     def stats(self) -> dict[str, Any]:
         return self.call("stats")
+
+    def truth(self, from_s: float, to_s: float, stride: int = 1, max_rows: Optional[int] = None) -> TruthSamples:
+        """The truth record's rows with ``from_s <= t <= to_s`` (the emulator host's monotonic s),
+        fetched page by page. ``max_rows``: decimate (a stride chosen so at most that many rows
+        come back; it multiplies ``stride``). Raises grpc.RpcError as :meth:`call` does
+        (UNIMPLEMENTED from a server without the control channel, e.g. NI's own)."""
+        if max_rows is not None:
+            # an offset past the end: the window's row count, no rows
+            first = self.call("truth", from_s=from_s, to_s=to_s, stride=stride, offset=1 << 62)
+            total = int(first["count"])
+            if total > max_rows:
+                stride *= -(-total // max(1, int(max_rows)))
+        pages: list[np.ndarray] = []
+        offset, reply = 0, None
+        while True:
+            reply = self.call("truth", from_s=from_s, to_s=to_s, stride=stride, offset=offset)
+            n = int(reply["n"])
+            if n:
+                raw = base64.b64decode(reply["rows_b64"])
+                pages.append(np.frombuffer(raw, dtype="<f8").reshape(n, len(TRUTH_COLUMNS)))
+            offset += n
+            if n == 0 or offset >= int(reply["count"]):
+                break
+        if tuple(reply["columns"]) != TRUTH_COLUMNS:
+            raise ValueError(f"the emulator's truth columns {reply['columns']} are not {TRUTH_COLUMNS}")
+        rows = np.concatenate(pages) if pages else np.zeros((0, len(TRUTH_COLUMNS)))
+        return TruthSamples(t_s=rows[:, 0].copy(), midpoint=rows[:, 1:4].copy(), w_mid_m=rows[:, 4].copy(),
+                            w_gauge_m=rows[:, 5].copy(), status=str(reply["status"]), stride=int(reply["stride"]),
+                            window_rows=int(reply["window_rows"]), oldest_s=reply["oldest_s"],
+                            newest_s=reply["newest_s"], dt_s=float(reply["dt_s"]), span_s=float(reply["span_s"]))
 
     def close(self) -> None:
         self.channel.close()

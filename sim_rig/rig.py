@@ -31,6 +31,7 @@ from coopbeam_rt.model.slow_subsystem import SlowSubsystem
 from sim_rig.actuators.gearbox import BacklashParams
 from sim_rig.daq.harness import Harness
 from sim_rig.plant.plant import Plant
+from sim_rig.truth_record import TruthRecord
 
 __all__ = ["EmulatedRig", "RealTimeRunner"]
 
@@ -64,6 +65,11 @@ class EmulatedRig:
         self.hall_reads = hall_reads
         self.dt = cfg.simulation.dt_s
         self._volts = np.zeros((2, 3))
+        #: what the plant really did, one row per step (sim_rig.truth_record), stamped by
+        #: ``clock``: None = the rig's own virtual time (``plant.t``, the time a lockstep loop
+        #: advances it by); a wall-clock user sets ``time.monotonic`` (the HAL's clock)
+        self.truth = TruthRecord.for_period(self.dt)
+        self.clock = None
         self.reset(seed=seed)
 
     @property
@@ -86,6 +92,16 @@ class EmulatedRig:
         tau = np.concatenate(sub.task_to_joint_torques(x, u))
         self.plant.reset(x, seed=0 if seed is None else seed, modes=sag, preload=tau)
         self.sense()
+        self.truth.clear()  # a new timeline: the plant's clock restarts
+        self.record_truth()
+
+    def record_truth(self) -> None:
+        """Append the present true state to ``truth``: it is current from now on (the sensor
+        pins show it until the next step)."""
+        p = self.plant
+        x = p.midpoint()
+        self.truth.append(p.t if self.clock is None else self.clock(), x[0], x[1], x[2],
+                          p.deflection(0.0), p.deflection(self.gauge_x))
 
     def joint_angles(self) -> np.ndarray:
         """What the Hall sensors see (2, 3)."""
@@ -107,6 +123,7 @@ class EmulatedRig:
         self.plant.step(dt, v, open_circuit=coast)
         self.harness.advance(dt)
         self.sense()
+        self.record_truth()
         self._volts = v
         return v
 

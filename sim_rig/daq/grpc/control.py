@@ -11,7 +11,18 @@ method whose request and response are UTF-8 JSON objects (no .proto to compile):
     {"op": "estop", "pressed": true, "button": 1}
     {"op": "set_pose", "q": [[...], [...]], "curvature_per_m": 0.0}     (HeldPose plants only)
     {"op": "stats"}                              -> RPCs answered per method, open sessions
+    {"op": "truth", "from_s": T0, "to_s": T1}   -> the plant's truth record in [T0, T1]
     {"op": "ping"}
+
+``truth`` (:mod:`sim_rig.truth_record`): T0, T1 are ``time.monotonic()`` seconds on the
+emulator's host (the daemon runs on the same host). The reply carries the window's rows as
+``rows_b64``, base64 of little-endian float64, row-major (n, 6) in ``columns`` order, at most
+``TRUTH_PAGE_ROWS`` rows per reply (40 000 rows = 1.9 MB, 2.6 MB as base64: inside gRPC's
+default 4 MB message limit); ask for the rest with ``"offset"`` (rows already received) until
+``offset + n == count``. ``"stride": k`` returns every k-th row of the window (a long run
+scored on a decimated record). ``status``: ``"ok"``; ``"partial"`` (the window's start was
+evicted: the record keeps ``span_s``); ``"evicted"`` (all of it); ``"empty"`` (no rows in the
+window, e.g. a plant without truth, or a window in the future).
 
 ``fault`` takes the same mappings as ``wiring.emulation.faults`` in the config (every kind of
 :mod:`sim_rig.faults`), without a trigger: it is applied now. Errors come back as gRPC status
@@ -21,21 +32,27 @@ the loopback interface are refused (``PERMISSION_DENIED``) whatever address the 
 
 from __future__ import annotations
 
+import base64
 import json
+import math
 import threading
 from typing import Any, Optional
 
 import grpc
+import numpy as np
 import pydantic
 
 from coopbeam_rt.configuration.wiring import FaultSpec
 from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose
 from sim_rig.faults import EStopPress, Fault, fault_from_spec
+from sim_rig.truth_record import COLUMNS
 
 SERVICE = "coopbeam.EmulatorControl"
 METHOD = f"/{SERVICE}/Call"
 
 _FAULT_ADAPTER = pydantic.TypeAdapter(FaultSpec)
+#: rows of the truth record per ``truth`` reply (see the module docstring)
+TRUTH_PAGE_ROWS = 40_000
 
 
 class ControlError(Exception):
@@ -148,6 +165,42 @@ class ControlService:
         with s._count_lock:
             counts = dict(s.rpc_counts)
         return {"rpc_counts": counts, "rpc_count": sum(counts.values()), "sessions": sorted(s.sessions)}
+
+    def op_truth(self, req: dict[str, Any]) -> dict[str, Any]:
+        try:
+            t0, t1 = float(req["from_s"]), float(req["to_s"])
+            stride, offset = int(req.get("stride", 1)), int(req.get("offset", 0))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ControlError(grpc.StatusCode.INVALID_ARGUMENT,
+                               f'expected "from_s" and "to_s" (monotonic s), optional "stride", "offset" ({exc})') from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and t0 <= t1) or stride < 1 or offset < 0:
+            raise ControlError(grpc.StatusCode.INVALID_ARGUMENT,
+                               f"expected finite from_s <= to_s, stride >= 1, offset >= 0; got "
+                               f"{t0!r}, {t1!r}, {stride!r}, {offset!r}")
+        rec = self.emulator.truth
+        w = rec.window(t0, t1, stride)
+        page = w.rows[offset:offset + TRUTH_PAGE_ROWS]
+        count = len(w.rows)
+        if count:
+            status = "ok" if w.complete else "partial"
+        else:
+            status = "empty" if w.complete else "evicted"  # incomplete and empty: all before the oldest row
+        span = rec.span()
+        return {
+            "status": status,
+            "columns": list(COLUMNS),
+            "count": count,  # rows in the window (after the stride)
+            "offset": offset,
+            "n": len(page),
+            "rows_b64": base64.b64encode(np.ascontiguousarray(page, dtype="<f8").tobytes()).decode("ascii"),
+            "stride": stride,
+            "window_rows": w.total,  # before the stride
+            "oldest_s": None if span is None else span[0],
+            "newest_s": None if span is None else span[1],
+            "evicted_rows": rec.evicted,
+            "span_s": (rec.capacity - 1) * self.emulator.dt_s,
+            "dt_s": self.emulator.dt_s,
+        }
 
     # -- gRPC --------------------------------------------------------------------------------
     def _call(self, raw: bytes, context: Any) -> bytes:

@@ -16,17 +16,30 @@ emulated time stays with the wall clock and a stall never turns into a burst of 
 The plant is pluggable (:class:`Plant`): :class:`HeldPose` holds the joints at a pose and
 integrates nothing (the default until a full rig plant exists); a plant with dynamics plugs in
 with the same two methods.
+
+The truth record (:mod:`sim_rig.truth_record`): after every plant step (and once at start) the
+emulator appends the plant's true midpoint pose and beam deflections, stamped with
+``time.monotonic()`` taken right after the new state went on the sensor pins, i.e. the moment
+from which the DAQs show it. A plant reports its truth through an optional ``truth()`` method
+(:class:`RigPlant`: the rig plant's own state; :class:`HeldPose`: the held joints' forward
+kinematics when it was given ``midpoint_of``, else nothing). The daemon fetches the run's window
+after its loop has ended, over the control channel (op ``truth``), and scores against it.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, Optional, Protocol
 
 import numpy as np
 
 from sim_rig.daq.harness import Harness
+from sim_rig.truth_record import DEFAULT_SPAN_S, TruthRecord
+
+#: (x m, y m, theta rad, deflection at the midpoint m, at the gauge m), or None: no truth
+Truth = Optional[tuple[float, float, float, float, float]]
 
 
 class Plant(Protocol):
@@ -41,11 +54,18 @@ class Plant(Protocol):
 
 
 class HeldPose:
-    """No dynamics: the joints stay where they are put (``set_pose``), the beam undeflected."""
+    """No dynamics: the joints stay where they are put (``set_pose``), the beam undeflected.
 
-    def __init__(self, q: Any, curvature_per_m: float = 0.0) -> None:
+    Its truth (``midpoint_of`` given: q (2, 3) -> true midpoint (x, y, theta), the plant's
+    forward kinematics) is the held pose itself, the beam straight (deflections 0) unless a
+    curvature was set, whose deflection shape a held pose does not know (NaN). Without
+    ``midpoint_of`` it records nothing: the run then has no truth score, and says so."""
+
+    def __init__(self, q: Any, curvature_per_m: float = 0.0,
+                 midpoint_of: Optional[Callable[[np.ndarray], Any]] = None) -> None:
         self.q = np.array(q, dtype=float).reshape(2, 3)
         self.curvature_per_m = float(curvature_per_m)
+        self.midpoint_of = midpoint_of
 
     def set_pose(self, q: Any, curvature_per_m: Optional[float] = None) -> None:
         self.q = np.array(q, dtype=float).reshape(2, 3)
@@ -58,6 +78,13 @@ class HeldPose:
     def step(self, dt_s: float, motor_voltage_v: np.ndarray, motor_states: list[list[str]]
              ) -> tuple[np.ndarray, float]:
         return self.q, self.curvature_per_m
+
+    def truth(self) -> Truth:
+        if self.midpoint_of is None:
+            return None
+        x, y, th = (float(v) for v in self.midpoint_of(self.q))
+        w = 0.0 if self.curvature_per_m == 0.0 else float("nan")
+        return x, y, th, w, w
 
 
 class RigPlant:
@@ -78,6 +105,29 @@ class RigPlant:
         r.plant.step(dt_s, motor_voltage_v, open_circuit=coast)
         return r.joint_angles(), float(r.plant.curvature(r.gauge_x))
 
+    def truth(self) -> Truth:
+        p = self.rig.plant
+        x = p.midpoint()
+        return float(x[0]), float(x[1]), float(x[2]), p.deflection(0.0), p.deflection(self.rig.gauge_x)
+
+
+def midpoint_by_fk(cfg: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """q (2, 3) -> the beam midpoint (x, y, theta) from both arms' forward kinematics with the
+    plant's (true) geometry: the truth of a :class:`HeldPose`."""
+    from coopbeam_rt.configuration import system_params
+    from coopbeam_rt.model.beam_rigid import midpoint_from_grasps
+    from coopbeam_rt.model.kinematics import forward
+
+    params = system_params(cfg, "plant")
+    lengths = [np.array(a.lengths, dtype=float) for a in params.arms]
+    bases = [np.array(b, dtype=float) for b in params.geometry.bases]
+
+    def midpoint(q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=float).reshape(2, 3)
+        return midpoint_from_grasps(forward(lengths[0], bases[0], q[0]), forward(lengths[1], bases[1], q[1]))
+
+    return midpoint
+
 
 class EmulatorProcess:
     """Owns a :class:`Harness` and a :class:`Plant` and steps them every ``dt_s`` in a thread.
@@ -86,7 +136,8 @@ class EmulatorProcess:
     every emulated DAQ call takes too), so RPC threads and this thread interleave per call.
     """
 
-    def __init__(self, harness: Harness, plant: Plant, dt_s: float = 1e-3, max_catch_up: int = 5) -> None:
+    def __init__(self, harness: Harness, plant: Plant, dt_s: float = 1e-3, max_catch_up: int = 5,
+                 truth_span_s: float = DEFAULT_SPAN_S) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be positive, got {dt_s!r}")
         self.harness = harness
@@ -102,8 +153,19 @@ class EmulatorProcess:
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self.error: Optional[BaseException] = None
+        #: the plant's truth, one row per period (``truth_span_s`` of it; module docstring)
+        self.truth = TruthRecord.for_period(self.dt_s, truth_span_s)
         with self.lock:
             harness.sense(self.q, self.curvature)
+            self._record_truth()
+
+    def _record_truth(self) -> None:
+        """Append the plant's truth, stamped now: the sensor pins show this state from now on.
+        Call with the lock held, right after ``sense``."""
+        fn = getattr(self.plant, "truth", None)
+        row = fn() if fn is not None else None
+        if row is not None:
+            self.truth.append(time.monotonic(), *row)
 
     # -- one period ------------------------------------------------------------------------
     def step(self) -> None:
@@ -121,6 +183,8 @@ class EmulatorProcess:
                 self.plant = HeldPose(np.array(self.q, dtype=float), self.curvature)
             h.advance(self.dt_s)
             h.sense(self.q, self.curvature)
+            if self.error is None:  # after a plant failure the held joints are no truth: none
+                self._record_truth()
         with self._tick_cond:
             self.ticks += 1
             self._tick_cond.notify_all()

@@ -34,7 +34,7 @@ import numpy as np
 from coopbeam_rt.configuration import RigConfig
 from coopbeam_rt.configuration.wiring import physical_channel
 from sim_rig.daq.grpc.control import ControlService
-from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose, Plant, RigPlant
+from sim_rig.daq.grpc.process import EmulatorProcess, HeldPose, Plant, RigPlant, midpoint_by_fk
 from sim_rig.daq.grpc.servicer import DaqServicer, generic_handler
 from sim_rig.daq.harness import Harness
 from sim_rig.devices.drivers import MDDS10Params
@@ -109,6 +109,8 @@ class EmulatorServer:
                 raise ValueError("a plant object needs its harness")
             h, model = harness, plant
         self.harness = h
+        if isinstance(model, HeldPose) and model.midpoint_of is None:  # its truth: the held pose's FK
+            model.midpoint_of = midpoint_by_fk(cfg)
         self.emulator = EmulatorProcess(h, model, dt_s if dt_s is not None else cfg.simulation.dt_s)
         self.servicer = DaqServicer(self.harness.system)
         self.control = ControlService(self.emulator, self.servicer)
