@@ -57,6 +57,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: --help, --version, or a usage error (already printed)
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 2)
+    from coopbeam_rt.cli.argtypes import daq_error
+
+    bad = daq_error(args)  # checks across options, in argparse's form, before anything opens
+    if bad is not None:
+        print(bad, file=sys.stderr)
+        return 2
     func = getattr(args, "func", None)
     if func is None:
         parser.print_help(sys.stderr)

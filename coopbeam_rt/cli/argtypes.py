@@ -5,6 +5,12 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
+from typing import Optional
+
+#: ``grpc://HOST:PORT`` (HOST a name, an IPv4 address or a bracketed IPv6 one); the port's
+#: range is checked apart, so that "port 70000" gets its own message
+_DAQ_URL = re.compile(r"^grpc://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>[0-9]+)/?$")
 
 
 def positive_float(text: str) -> float:
@@ -30,3 +36,37 @@ def cpu_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"CPU {bad[0]} is not one this process may use "
                                          f"(allowed: {','.join(map(str, sorted(allowed)))})")
     return cpus
+
+
+def add_daq_argument(p: argparse.ArgumentParser, help: str) -> None:
+    """``--daq grpc://HOST:PORT`` on a command, checked after parsing by :func:`daq_error`
+    (the check needs ``--backend`` too, so it cannot be an argparse ``type``)."""
+    p.add_argument("--daq", default=None, metavar="grpc://HOST:PORT", help=help)
+    p.set_defaults(_daq_prog=p.prog)
+
+
+def daq_problem(daq: Optional[str], backend: Optional[str]) -> Optional[str]:
+    """What is wrong with ``--daq`` given ``--backend``, or None: not ``grpc://HOST:PORT``, a
+    port outside 1-65535, or any ``--daq`` on a backend other than ni."""
+    if daq is None:
+        return None
+    if backend != "ni":
+        return (f"argument --daq: applies to --backend ni only (--backend {backend} runs the emulated "
+                "rig in this process; for the emulator server use --backend ni --daq grpc://HOST:PORT)")
+    m = _DAQ_URL.match(daq)
+    if m is None:
+        return f"argument --daq: expected grpc://HOST:PORT (e.g. grpc://127.0.0.1:31763), got {daq!r}"
+    port = int(m["port"])
+    if not 1 <= port <= 65535:
+        return f"argument --daq: port {port} in {daq!r} is outside 1-65535"
+    return None
+
+
+def daq_error(args: argparse.Namespace) -> Optional[str]:
+    """The one argparse-style line (``coopbeam-rt run: error: ...``) for a bad ``--daq`` on a
+    parsed command line, or None. Run before the command does anything: nothing is opened."""
+    prog = getattr(args, "_daq_prog", None)
+    if prog is None:
+        return None
+    problem = daq_problem(getattr(args, "daq", None), getattr(args, "backend", None))
+    return None if problem is None else f"{prog}: error: {problem}"

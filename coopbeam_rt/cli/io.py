@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coopbeam_rt.cli.argtypes import add_daq_argument
 from coopbeam_rt.errors import UserError
 from hal.backends import BACKENDS
 
@@ -29,7 +30,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         q = sub.add_parser(name, help=help_, description=help_)
         q.add_argument("--config", type=Path, required=True, metavar="FILE")
         q.add_argument("--backend", choices=BACKENDS, default="sim")
-        q.add_argument("--daq", default=None, metavar="grpc://HOST:PORT")
+        add_daq_argument(q, "ni backend: reach the devices through an NI gRPC Device Server")
         if name == "show":
             q.add_argument("--count", type=int, default=0, help="frames to show (0 = until Ctrl-C)")
             q.add_argument("--interval", type=float, default=0.2, metavar="S")

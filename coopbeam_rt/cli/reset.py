@@ -18,6 +18,7 @@ import argparse
 from pathlib import Path
 
 from coopbeam_rt.cli import print_error
+from coopbeam_rt.cli.argtypes import add_daq_argument
 from coopbeam_rt.errors import UserError
 from hal.backends import BACKENDS
 
@@ -32,8 +33,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     p.add_argument("--config", type=Path, required=True, metavar="FILE", help="rig config (YAML)")
     p.add_argument("--backend", choices=BACKENDS, default="ni",
                    help="ni: the NI-DAQmx driver (default); sim: an in-process emulated rig")
-    p.add_argument("--daq", metavar="grpc://HOST:PORT", default=None,
-                   help="ni backend: reach the devices through an NI gRPC Device Server")
+    add_daq_argument(p, "ni backend: reach the devices through an NI gRPC Device Server")
     p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
                    help="where the run persisted the latch (default: $STATE_DIRECTORY, else "
                    "/var/lib/coopbeam-rt, the service's StateDirectory=)")

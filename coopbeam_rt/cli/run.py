@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coopbeam_rt.cli.argtypes import cpu_list, positive_float
+from coopbeam_rt.cli.argtypes import add_daq_argument, cpu_list, positive_float
 from coopbeam_rt.errors import UserError
 from hal.backends import BACKENDS
 
@@ -21,8 +21,7 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
                    metavar="FILE", help="rig config (YAML)")
     p.add_argument("--backend", choices=BACKENDS, default="sim",
                    help="sim: the in-process emulated rig; ni: NI USB-6211s through nidaqmx")
-    p.add_argument("--daq", default=None, metavar="grpc://HOST:PORT",
-                   help="ni backend: a remote NI-DAQmx (or the emulator server) over gRPC")
+    add_daq_argument(p, "ni backend: a remote NI-DAQmx (or the emulator server) over gRPC")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="seconds of trajectory after the approach (default: simulation.duration_s)")
     p.add_argument("--trajectory", choices=("config", "circle", "hold"), default="config")

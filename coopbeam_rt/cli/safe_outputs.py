@@ -27,12 +27,14 @@ daemon left running. On the rig, use ``--backend ni`` (the local NI-DAQmx driver
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Optional
 
 from coopbeam_rt.cli import PROG, print_error
+from coopbeam_rt.cli.argtypes import add_daq_argument, daq_error
 from coopbeam_rt.cli.hal_access import open_hal
 from coopbeam_rt.errors import UserError, first_line
 from hal.backends import BACKENDS, BackendUnavailable
@@ -58,8 +60,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="ni",
                         help="ni: the NI-DAQmx driver (default); sim: an in-process emulated rig "
                         "(demonstrates the path only)")
-    parser.add_argument("--daq", metavar="grpc://HOST:PORT", default=None,
-                        help="ni backend: reach the devices through an NI gRPC Device Server")
+    add_daq_argument(parser, "ni backend: reach the devices through an NI gRPC Device Server")
     parser.add_argument("--attempts", type=_positive_int, default=3, metavar="N",
                         help="tries per device that fails (default 3): right after a kill -9 the "
                         "driver may still be releasing the dead process's tasks")
@@ -264,6 +265,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 2)
+    bad = daq_error(args)
+    if bad is not None:
+        print(bad, file=sys.stderr)
+        return 2
     try:
         return run(args)
     except UserError as exc:
