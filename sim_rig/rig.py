@@ -99,7 +99,7 @@ class EmulatedRig:
         """Append the present true state to ``truth``: it is current from now on (the sensor
         pins show it until the next step)."""
         p = self.plant
-        x = p.midpoint()
+        x = p._x  # the state itself (no copy per step), not the read-out API a user would call
         self.truth.append(p.t if self.clock is None else self.clock(), x[0], x[1], x[2],
                           p.deflection(0.0), p.deflection(self.gauge_x))
 

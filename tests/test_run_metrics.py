@@ -16,23 +16,22 @@ def test_running_sums_equal_batch_rmse_after_the_approach():
     t = np.arange(n) * dt
     x_des = rng.normal(size=(n, 3))
     est = x_des + rng.normal(size=(n, 3)) * [1e-3, 2e-3, 3e-3]
-    true = x_des + rng.normal(size=(n, 3)) * 4e-3
     est[t < approach] += 1.0  # big errors during the approach: must not count
     defl = rng.normal(size=n) * 1e-4
     m = RunMetrics(track_from_s=approach)
     for k in range(n):
-        m.add(t[k], x_des[k], est[k], defl[k], true[k])
+        m.add(t[k], x_des[k], est[k], defl[k])
     track = t >= approach
     np.testing.assert_allclose(m.rmse, rmse(est[track], x_des[track]), rtol=1e-9)
-    np.testing.assert_allclose(m.rmse_true, rmse(true[track], x_des[track]), rtol=1e-9)
+    assert m.last_t == t[-1]  # the truth score's window ends there (coopbeam_rt.truth_scoring)
     assert m.ticks == n and m.tracked == int(track.sum())
     assert math.isclose(m.deflection_rms, rms(defl), rel_tol=1e-9)
     assert m.deflection_peak == np.abs(defl).max()
 
 
-def test_no_tracked_tick_gives_nan_and_no_true_rmse():
+def test_no_tracked_tick_gives_nan():
     m = RunMetrics(track_from_s=1.0)
     m.add(0.0, [0.0] * 3, [1.0] * 3, 0.0)
-    assert all(math.isnan(v) for v in m.rmse) and m.rmse_true is None
-    m.add(1.0, [0.0] * 3, [1.0] * 3, 0.0)  # tracked, but without a true pose
-    assert m.rmse == [1.0, 1.0, 1.0] and m.rmse_true is None
+    assert all(math.isnan(v) for v in m.rmse) and m.tracked == 0
+    m.add(1.0, [0.0] * 3, [1.0] * 3, 0.0)
+    assert m.rmse == [1.0, 1.0, 1.0] and m.last_t == 1.0
