@@ -598,6 +598,7 @@ class Daemon:
                 rec = self.rig.truth
                 w = rec.window(t0, t1, stride=max(1, -(-len(rec) // TRUTH_MAX_ROWS)))
                 t_s, mid, period = w.rows[:, 0], w.rows[:, 1:4], self.dt  # the rig steps by the loop period
+                span = (w.oldest_s, w.newest_s)
                 source = "in-process emulator record"
                 incomplete = not w.complete
             else:
@@ -615,10 +616,11 @@ class Daemon:
                                       "control channel (a real NI gRPC device server has no truth)")
                     return None, f"none: the truth fetch from {grpc_target} failed: {code}: {exc.details()}"
                 t_s, mid, period = got.t_s, got.midpoint, got.dt_s
+                span = (math.nan, math.nan) if got.oldest_s is None else (got.oldest_s, got.newest_s)
                 source = f"emulator truth record over the control channel ({grpc_target})"
                 incomplete = got.status in ("partial", "evicted")
             score = score_truth(t_s, mid, x_des, self._t_start, m.track_from_s, m.last_t,
-                                period_s=period, tolerance_s=tol)
+                                period_s=period, tolerance_s=tol, record_span=span)
         except Exception as exc:  # noqa: BLE001 - the run is over and safe; the score is a report
             log.exception("scoring against the emulator's truth")
             return None, f"none: scoring failed: {type(exc).__name__}: {exc}"
@@ -658,6 +660,7 @@ class Daemon:
             summary["rmse_true_samples"] = score.samples
             # how far the score can move with the record's stamps up to one period off
             summary["rmse_true_alignment_bound_m_m_rad"] = score.alignment_bound
+            summary["rmse_true_max_gap_s"] = score.max_gap_s  # > one period: the emulator slipped
         summary["rmse_true_source"] = source
         if self.rig is not None:
             summary["emulator_true_midpoint_m"] = [float(v) for v in self.rig.plant.midpoint()]

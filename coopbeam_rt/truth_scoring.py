@@ -51,18 +51,24 @@ class TruthScore:
     samples: int
     reason: Optional[str] = None
     alignment_bound: list[float] = field(default_factory=lambda: [math.nan] * 3)
+    max_gap_s: float = math.nan  # the longest time between two scored rows (a late emulator)
 
 
 def score_truth(t_s: np.ndarray, midpoint: np.ndarray, x_des: Callable[[float], Sequence[float]],
                 t_start: float, track_from_s: float, track_to_s: float, period_s: float,
-                tolerance_s: float = STAMP_TOLERANCE_S) -> TruthScore:
+                tolerance_s: float = STAMP_TOLERANCE_S,
+                record_span: Optional[tuple[float, float]] = None) -> TruthScore:
     """RMSE of the true ``midpoint`` rows (n, 3), stamped ``t_s`` (n,) on the record's clock,
     against ``x_des(tau)`` (X_d at trajectory time tau, the caller's hold after the plan's end
     included) with tau = t - ``t_start``, over ``track_from_s <= tau <= track_to_s``.
 
-    No score (``rmse`` None, ``reason`` says why) when the window is empty, when the record does
-    not reach within one period ``period_s`` of either end of the window (evicted, or the plant
-    stopped recording), or when a true pose in it is not finite."""
+    ``record_span``: (oldest, newest) stamp the record held when it was asked (default: the
+    first and last of ``t_s``). Each row holds until the next, so the window is covered when a
+    row was current at its start (oldest <= start) and the record went on to its end (newest
+    >= end), each to within one period ``period_s``; a real-time emulator that slipped leaves
+    gaps inside (``max_gap_s``) but its held state is still the truth across them. No score
+    (``rmse`` None, ``reason`` says why) when the window is not covered (evicted, the emulator
+    restarted, or the plant stopped recording), has no row, or has a non-finite pose."""
     t_s = np.asarray(t_s, dtype=float).reshape(-1)
     midpoint = np.asarray(midpoint, dtype=float).reshape(-1, 3)
     if len(t_s) != len(midpoint):
@@ -70,6 +76,8 @@ def score_truth(t_s: np.ndarray, midpoint: np.ndarray, x_des: Callable[[float], 
     if not track_to_s >= track_from_s:
         return TruthScore(None, 0, f"no tracked window (the loop scored no tick after the approach, "
                           f"{track_from_s:g} s)")
+    if record_span is None:
+        record_span = (float(t_s[0]), float(t_s[-1])) if len(t_s) else (math.nan, math.nan)
     tau = t_s - t_start
     sel = (tau >= track_from_s - tolerance_s) & (tau <= track_to_s + tolerance_s)
     n = int(sel.sum())
@@ -78,9 +86,11 @@ def score_truth(t_s: np.ndarray, midpoint: np.ndarray, x_des: Callable[[float], 
                           f"[{track_from_s:.6g}, {track_to_s:.6g}] s of trajectory time")
     tau, x = tau[sel], midpoint[sel]
     slack = period_s + tolerance_s
-    if tau[0] > track_from_s + slack or tau[-1] < track_to_s - slack:
-        return TruthScore(None, n, f"the truth record covers [{tau[0]:.6g}, {tau[-1]:.6g}] s of the window "
-                          f"[{track_from_s:.6g}, {track_to_s:.6g}] s only (evicted, or the plant stopped recording)")
+    first, last = record_span[0] - t_start, record_span[1] - t_start
+    if not (first <= track_from_s + slack and last >= track_to_s - slack):
+        return TruthScore(None, n, f"the truth record covers [{first:.6g}, {last:.6g}] s, not all of the window "
+                          f"[{track_from_s:.6g}, {track_to_s:.6g}] s (evicted, the emulator restarted, or the "
+                          "plant stopped recording)")
     if not np.isfinite(x).all():
         return TruthScore(None, n, "the truth record has non-finite poses in the window")
     xd = np.array([x_des(float(v))[:3] for v in tau], dtype=float)
@@ -88,4 +98,5 @@ def score_truth(t_s: np.ndarray, midpoint: np.ndarray, x_des: Callable[[float], 
     err = x - xd
     rmse = np.sqrt(np.mean(err * err, axis=0))
     bound = np.max(np.abs(xd - xd_early), axis=0)
-    return TruthScore([float(v) for v in rmse], n, None, [float(v) for v in bound])
+    gap = float(np.max(np.diff(tau))) if n > 1 else 0.0
+    return TruthScore([float(v) for v in rmse], n, None, [float(v) for v in bound], gap)

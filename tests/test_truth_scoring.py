@@ -74,10 +74,10 @@ def test_a_one_period_misalignment_is_within_the_reported_bound():
 def test_a_record_that_misses_either_end_of_the_window_gives_no_score():
     t = stamps(t0=1.5)  # the start evicted
     s = score_truth(t, truth_on(t), x_des, T_START, FROM, TO, period_s=H)
-    assert s.rmse is None and "covers" in s.reason
+    assert s.rmse is None and "covers" in s.reason, s.reason
     t = stamps(t1=2.0)  # the plant stopped recording
     s = score_truth(t, truth_on(t), x_des, T_START, FROM, TO, period_s=H)
-    assert s.rmse is None and "covers" in s.reason
+    assert s.rmse is None and "covers" in s.reason, s.reason
     t = stamps(t0=1.0 + 0.5 * H)  # within a period of the end: fine (a coarser grid)
     assert score_truth(t, truth_on(t), x_des, T_START, FROM, TO, period_s=H).rmse is not None
 

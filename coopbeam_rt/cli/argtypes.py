@@ -51,7 +51,7 @@ def daq_problem(daq: Optional[str], backend: Optional[str]) -> Optional[str]:
     if daq is None:
         return None
     if backend != "ni":
-        return (f"argument --daq: applies to --backend ni only (--backend {backend} runs the emulated "
+        return (f"--daq applies to --backend ni only (--backend {backend} runs the emulated "
                 "rig in this process; for the emulator server use --backend ni --daq grpc://HOST:PORT)")
     m = _DAQ_URL.match(daq)
     if m is None:
