@@ -95,13 +95,7 @@ class TruthRecord:
                w_gauge_m: float) -> None:
         """One row; ``t_s`` must not go backwards (queries bisect on it)."""
         with self._lock:
-            row = self._buf[self._n % self.capacity]
-            row[0] = t_s
-            row[1] = x_m
-            row[2] = y_m
-            row[3] = theta_rad
-            row[4] = w_mid_m
-            row[5] = w_gauge_m
+            self._buf[self._n % self.capacity] = (t_s, x_m, y_m, theta_rad, w_mid_m, w_gauge_m)
             self._n += 1
 
     def _ordered(self) -> np.ndarray:
