@@ -115,3 +115,25 @@ def test_a_plant_without_truth_records_nothing(cfg):
     emu = EmulatorProcess(Harness.from_config(cfg), HeldPose(np.zeros((2, 3))))  # no midpoint_of
     emu.step()
     assert len(emu.truth) == 0
+
+
+def test_a_ten_minute_window_comes_whole_in_pages_under_grpcs_message_limit(served):
+    """600 s at 1 kHz: 600 001 rows, 28.8 MB; every reply stays under gRPC's default 4 MB (the
+    client uses the default), so paging is what makes it work; decimated on request."""
+    srv, ctl = served
+    rec = TruthRecord.for_period(1e-3)  # the default span (15 min)
+    n = 600_001
+    base = time.monotonic() - 700.0  # in the past: the emulator's own rows follow, in order
+    rec._buf[:n, 0] = base + 1e-3 * np.arange(n)
+    rec._buf[:n, 1] = np.arange(n)
+    rec._n = n
+    real, srv.emulator.truth = srv.emulator.truth, rec
+    try:
+        whole = ctl.truth(base, base + 600.0)
+        assert whole.status == "ok" and len(whole.t_s) == n
+        np.testing.assert_array_equal(whole.midpoint[:, 0], np.arange(n))
+        thin = ctl.truth(base, base + 600.0, max_rows=200_000)
+        assert thin.stride == 4 and len(thin.t_s) == -(-n // 4) <= 200_000
+        np.testing.assert_array_equal(thin.midpoint[:, 0], np.arange(0, n, 4))
+    finally:
+        srv.emulator.truth = real
