@@ -109,8 +109,8 @@ def _table(s: dict) -> None:
         ("final state", s["final_state"]),
         ("faults", "; ".join(s["faults"]) or "none"),
         ("RMSE x / y / theta", f"{s['rmse_x_m']:.3e} m / {s['rmse_y_m']:.3e} m / {s['rmse_theta_rad']:.3e} rad"),
-        *([("RMSE vs the true pose", " / ".join(f"{v:.3e}" for v in s["rmse_true_m_m_rad"]) + "  (emulator truth)")]
-          if "rmse_true_m_m_rad" in s else []),
+        ("RMSE vs the true pose", " / ".join(f"{v:.3e}" for v in s["rmse_true_m_m_rad"]) + "  (emulator truth)"
+         if "rmse_true_m_m_rad" in s else s.get("rmse_true_source", "none")),
         ("paper Table 6", "6.108e-03 m / 7.392e-03 m / 1.510e-02 rad"),
         ("deflection peak / RMS", f"{s['deflection_peak_m'] * 1e3:.3f} mm / {s['deflection_rms_m'] * 1e3:.3f} mm"),
         ("compute p50 / p99", f"{t['compute'].get('p50_us', float('nan')):.0f} us / {t['compute'].get('p99_us', float('nan')):.0f} us"),

@@ -5,9 +5,12 @@ control channel (as NI's own gRPC Device Server) gives no score and says why. On
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hal_testing import CONFIG
 
 from coopbeam_rt.daemon import Daemon, RunOptions
+
+pytestmark = pytest.mark.hil  # the ni backend over gRPC against emulated DAQ servers started here
 
 
 def _ni_run(tmp_path, cfg, port: int) -> tuple[Daemon, dict]:
