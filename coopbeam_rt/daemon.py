@@ -52,8 +52,8 @@ from coopbeam_rt.latch_store import LatchStore
 from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
 from coopbeam_rt.run_metrics import RunMetrics
-from coopbeam_rt.truth_scoring import TruthScore
 from coopbeam_rt.safety import SafetyLatch, State, Transition
+from coopbeam_rt.truth_scoring import TruthScore
 from hal.base import HalError
 from hal.frame import Command
 
