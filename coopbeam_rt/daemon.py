@@ -38,6 +38,7 @@ import numpy as np
 
 from coopbeam_rt import factory, reachability
 from coopbeam_rt.configuration import RigConfig, load_config, system_params
+from coopbeam_rt.control import rate_limits
 from coopbeam_rt.control import trajectory as traj
 from coopbeam_rt.errors import UserError
 from coopbeam_rt.estimation import Estimator
@@ -100,6 +101,16 @@ class RunOptions:
     # planned joint angles must stay this far inside their ranges: room for the tracking error
     # and the gear backlash (<= 0.035 rad on the rig), so a planned pose never trips a limit
     plan_margin_rad: float = 0.05
+    # the read-to-actuation delay the rate check assumes (s); None: a third of a period on ni,
+    # the compute on sim, or lockstep_delay_s when that is set (control.rate_limits)
+    expected_delay_s: Optional[float] = None
+    # lockstep only: the emulator runs this long on the previous command between the read and
+    # the write (the rest of the period after it), as the HIL rig's plant does during the HAL
+    # round; 0: the plain lockstep (no read-to-write delay)
+    lockstep_delay_s: float = 0.0
+    # lead the targets by dt/2 + the expected delay and predict the measured pose as far
+    # (docs/discrete-time.md section 8); None: the config's fatac.delay_compensation
+    delay_compensation: Optional[bool] = None
 
 
 def default_period_s(backend: str, cfg: RigConfig) -> float:
@@ -153,9 +164,12 @@ class Daemon:
         self.controller = factory.cooperative_controller(cfg, self.dt)  # the loop's dt (ClampedVFC)
         self.drive = factory.drive_model(cfg)
         # filter cut-offs at their design values, capped below Nyquist for slow (HIL) rates
-        nyq = 0.5 / self.dt
-        self.estimator = Estimator(self.params, self.dt, joint_cutoff_hz=min(30.0, 0.6 * nyq),
-                                   vibration_cutoff_hz=min(150.0, 0.8 * nyq))
+        f_joint, f_vib = rate_limits.filter_cutoffs_hz(self.dt)
+        self.estimator = Estimator(self.params, self.dt, joint_cutoff_hz=f_joint, vibration_cutoff_hz=f_vib)
+        if not 0.0 <= opts.lockstep_delay_s < self.dt:
+            raise UserError(f"the lockstep delay {opts.lockstep_delay_s:g} s must lie in [0, {self.dt:g}) s")
+        self.delay_s = self._expected_delay_s()
+        self._lead_s = 0.0  # the targets' lead (delay compensation), set at configure
         # one fusion per tick: the controller reads the estimator's (same q, same rates)
         self._prefused = self.controller.grasp_feedback != "per_arm" and \
             self.controller.fusion.mode == self.estimator.fusion.mode
@@ -388,7 +402,42 @@ class Daemon:
         if problem:
             raise StartRefused(f"not starting: {problem} (the approach from the measured pose takes "
                                f"the first {o.approach_s:g} s)")
+        problem = self._rate_problem(q)
+        if problem:
+            raise StartRefused(f"not starting: {problem}")
+        comp = self.cfg.fatac.delay_compensation if o.delay_compensation is None else o.delay_compensation
+        if comp:  # the command acts over [t + delay, t + dt + delay]: lead to its centre
+            self._lead_s = 0.5 * self.dt + self.delay_s
+            self.controller.predict_s = self._lead_s
         self.latch.configured()  # -> READY=1
+
+    def _expected_delay_s(self) -> float:
+        """The read-to-actuation delay the rate check assumes (RunOptions.expected_delay_s)."""
+        o = self.opts
+        if o.expected_delay_s is not None:
+            return float(o.expected_delay_s)
+        if o.clock == "lockstep" and o.lockstep_delay_s > 0:
+            return float(o.lockstep_delay_s)
+        return rate_limits.expected_delay_s(o.backend, self.dt)
+
+    def _rate_problem(self, q) -> Optional[str]:
+        """Why the loop rate does not suit the gains (control.rate_limits, docs/discrete-time.md),
+        checked over the planned motion's poses; None when it does."""
+        cfg = self.cfg
+        if cfg.fatac.mode != "per_manipulator" or cfg.actuation is None:
+            return None  # the limits cover the rig's per-manipulator FATACs
+        rate = 1.0 / self.dt
+        if not self.delay_s <= self.dt:
+            return (f"at {rate:g} Hz, the expected read-to-actuation delay {self.delay_s:.3g} s is above the "
+                    f"period {self.dt:.3g} s (docs/discrete-time.md)")
+        n = max(2, int(math.ceil(self._duration() / 0.1)))
+        mids = [self.trajectory.sample_rows(self._duration() * k / n)[0] for k in range(n + 1)]
+        planned = rate_limits.plan_joint_poses(mids, self.params, reachability.elbow_signs(q))
+        bad = rate_limits.check_rate(rate_limits.rate_params(cfg, planned), rate, self.delay_s)
+        if not bad:
+            return None
+        more = f" (and {len(bad) - 1} more limit(s))" if len(bad) > 1 else ""
+        return bad[0].message(rate) + more
 
     def _fault(self, reason: str, estop: bool = False) -> None:
         """Safe outputs first, then latch (STATUS=, event, persisted latch: _on_transition),
@@ -442,6 +491,15 @@ class Daemon:
             if self.rig is None:
                 raise HalError("lockstep needs the in-process emulator (--backend sim)")
             clock = LockstepClock(dt, self.rig.step)
+            lag, rig = o.lockstep_delay_s, self.rig
+            if lag > 0:  # the plant runs on the previous command during the "HAL round"
+                def delayed_read(read=self.hal.read):
+                    frame = read()
+                    rig.step(lag)
+                    return frame
+
+                self.hal.read = delayed_read
+                clock = LockstepClock(dt, lambda p: rig.step(p - lag))
         else:
             clock = WallClock(dt, o.overrun, spin_s=min(o.spin_s, 0.5 * dt))
             if self.rig is not None:  # the in-process emulator steps inside each tick
@@ -535,7 +593,9 @@ class Daemon:
         if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
             latch.stop(self._stop_requested or "trajectory complete")  # STOPPING=1: _on_transition
         x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t, duration))
-        self._x_des = x_des
+        self._x_des = x_des  # scored against the pose read now
+        if self._lead_s:  # delay compensation: the targets where this tick's command acts
+            x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t + self._lead_s, duration))
         if latch.state is State.STOPPING:
             self._ramp_t0 = t if self._ramp_t0 is None else self._ramp_t0
             xd_des = xdd_des = _ZERO3

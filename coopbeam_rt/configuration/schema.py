@@ -376,6 +376,10 @@ class FatacConfig(_Section):
             tuple[FatacGains, FatacGains], _exactly(2, "FATAC gain sets, one per manipulator")
         ]
     ] = None
+    # the daemon leads the targets by dt/2 + the expected read-to-actuation delay and predicts the
+    # measured pose as far (docs/discrete-time.md section 8): the command acts over the next
+    # period, not at the read. On by default: -7..-13 % x, y RMSE at 100-250 Hz, neutral at 1 kHz
+    delay_compensation: bool = True
 
     @classmethod
     def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:

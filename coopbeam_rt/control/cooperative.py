@@ -246,6 +246,10 @@ class CooperativeController:
         self.vfc = vfc
         self.grasp_feedback = grasp_feedback
         self.internal_free = bool(internal_free)
+        #: s: predict the measured pose this far ahead (pose + rate x predict_s) before the
+        #: FATACs compare it with their targets; the daemon sets it with the reference lead
+        #: when delay compensation is on (docs/discrete-time.md, section 8). 0: off
+        self.predict_s = 0.0
         self.lengths = tuple(np.array(a.lengths) for a in params.arms)
         self.L = params.beam.length
         self.beam_mass = params.beam.mass
@@ -356,6 +360,8 @@ class CooperativeController:
                 g[0], g[1] = a.pose[0], a.pose[1]
                 g[2] = _wrap_near(a.pose[2], self._gd[i][2])
                 gd[0], gd[1], gd[2] = _mat_vec(a.jac, *qdl[i])
+                p = self.predict_s
+                g[0], g[1], g[2] = g[0] + gd[0] * p, g[1] + gd[1] * p, g[2] + gd[2] * p
         else:
             fu = self.fusion
             if not prefused:
@@ -364,7 +370,8 @@ class CooperativeController:
             th = _wrap_near(fu.x[2], th_des)
             xd0, xd1, xd2 = fu.xd
             m, mr = self._midp, self._midp_rate  # also the combined FATAC's inputs (_mid)
-            m[0], m[1], m[2] = x, y, th
+            p = self.predict_s  # the read-to-actuation lead (docs/discrete-time.md, section 8)
+            m[0], m[1], m[2] = x + xd0 * p, y + xd1 * p, th + xd2 * p
             mr[0], mr[1], mr[2] = xd0, xd1, xd2
             self._grasps(m, mr, self._g, self._gr)
         w = self._w
