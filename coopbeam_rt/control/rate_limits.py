@@ -7,31 +7,41 @@ loop runs at 100-250 Hz, the command reaches the drivers a fraction of a period 
 (ZOH) of the duty. This module turns that into checks that configure runs before anything
 moves. Everything here is pure (numpy and the model): no HAL, no emulator.
 
-The per-arm loop in its grasp task space (eq. 40 with e = X - X_d, s = e' + Lambda e, the
-adaptive part left out: it starts at zero and, with the rig's Q, moves over seconds):
+The loop, linearised about a planned pose (eq. 40 with e = X - X_d, s = e' + Lambda e, in each
+arm's grasp space; gravity and the slow adaptation left out). Both arms are clamped to the
+beam, so the two grasps move as one rigid body, g_i' = R_i X' (eq. 16), and the plant is the
+closed chain in the midpoint coordinates (the slow subsystem, eqs. 12-15):
 
-    M_x e'' + B_x e' = u(t),   u_k = -K (r_k + Lambda e_k),   u(t) = u_(k-1) on [t_k, t_k + tau),
-                                                               u_k    on [t_k + tau, t_(k+1))
+    M_cr e'' + B_cr e' = U(t),   U_k = sum_i R_i^T u_i,k,   u_i,k = -K_i (R_i r_k + Lambda_i R_i e_k),
+    U(t) = U_(k-1) on [t_k, t_k + tau),   U_k on [t_k + tau, t_(k+1))   (ZOH with the delay)
 
-with M_x = J^-T M(q) J^-1 (eq. 2's inertia seen at the grasp, nominal model, armature included),
-B_x = J^-T (k_t k_e N^2 / R) J^-1 the motors' back-EMF damping (continuous: the reference speed
-is fed forward, docs/rig-control.md), K = K_d x output_scale (N s/m, N m s/rad) and r_k the
-estimator's rate: the backward difference (e_k - e_(k-1)) / dt through the rate filter
-(``estimation.RateFilter``: 2nd-order Butterworth at min(30 Hz, 0.6 Nyquist)).
+with M_cr = sum_i R_i^T J_i^-T M_i(q) J_i^-1 R_i + the beam (nominal model, armature included),
+B_cr = sum_i R_i^T J_i^-T (k_t k_e N^2 / R) J_i^-1 R_i the motors' back-EMF damping (continuous:
+the reference speed is fed forward, docs/rig-control.md), K_i = K_d,i x output_scale (N s/m,
+N m s/rad) and r_k the estimator's rate: the backward difference (e_k - e_(k-1)) / dt through
+the rate filter (``estimation.RateFilter``: 2nd-order Butterworth at min(30 Hz, 0.6 Nyquist)).
+One arm alone is not the plant: its grasp is held by the beam and the other arm (alone, the
+theta axis of either arm would see ~0.016 kg m^2 and 1.3 N m s/rad; in the chain 0.33-0.45 and
+36-110), which is why the limits are taken on the chain.
 
 The limits (each a :class:`Limit`, ``ok`` when inside):
 
-1. ``K_d dt / M``: per axis, k = K_i dt (M_x^-1)_ii against the Schur bound of the ZOH
-   integrator with a fractional delay delta = tau / dt (:func:`integrator_gain_bound`):
+1. ``K_d dt / M``: the eigenvalues of dt M_cr^-1 K_cr (each counted on the midpoint axis its
+   eigenvector moves most) against the Schur bound of the ZOH integrator with a fractional
+   delay delta = tau / dt (:func:`integrator_gain_bound`):
    2 / (1 - 2 delta) for delta < 1/4, 1 / delta for 1/4 <= delta <= 1 (2 with no delay, 3 at
    delta = 1/3, 1 at one period).
 2. ``Lambda dt``: the sliding surface e' = -Lambda e that a dominant K_d enforces, sampled the
-   same way: Lambda_i dt against the same bound.
+   same way: Lambda_i dt against the same bound. It is also limit 1 for the adapted FATAC: once
+   M^ -> M (what the update laws drive it to, eq. 45), M^ v' = M^ (X_d'' - Lambda e') holds a rate
+   feedback M Lambda e', whose K dt / M is Lambda dt.
 3. ``sampled-data loop``: the spectral radius of the exact discrete closed loop above (plant
    discretised exactly through the ZOH with the fractional delay, the rate filter's own
-   difference equation, all three axes coupled through M_x and B_x), max over the planned
-   poses: must be < 1. This is the decisive one; 1 and 2 are its textbook bounds.
-4. ``rate-filter lag``: the phase margin of the loop's frequency response at its crossover
+   difference equation, all three axes coupled through M_cr and B_cr), max over the planned
+   poses, as started (M^ = 0) and adapted (M^ = M): must be < 1. This is the decisive one; 1
+   and 2 are its textbook bounds.
+4. ``rate-filter lag``: per midpoint axis (the diagonal of M_cr, B_cr, K_cr: the other axes
+   held by their own loops), the phase margin of the loop's frequency response at its crossover
    (the closed-loop bandwidth), with the rate filter, the backward difference, the ZOH and tau
    in it: >= 30 degrees (a design rule: what the filter's lag may cost).
 5. ``beam mode 1 / Nyquist``: the first bending mode (the VFC's target, read through the strain
@@ -58,9 +68,10 @@ from coopbeam_rt.model import beam_rigid, kinematics
 from coopbeam_rt.model.arm_dynamics import ArmDynamics
 
 __all__ = [
-    "ArmPose", "Limit", "RateParams", "VfcParams", "check_rate", "closed_loop_matrix", "crossover",
-    "expected_delay_s", "filter_cutoffs_hz", "integrator_gain_bound", "integrator_gain_bound_numeric",
-    "integrator_poly", "limits", "rate_params", "schur_stable", "spectral_radius",
+    "ChainPose", "Limit", "RateParams", "VfcParams", "chain_pose", "check_rate", "closed_loop_matrix",
+    "config_joint_poses", "crossover", "expected_delay_s", "filter_cutoffs_hz", "grasp_maps",
+    "integrator_gain_bound", "integrator_gain_bound_numeric", "integrator_poly", "limits",
+    "plan_joint_poses", "rate_params", "schur_stable", "spectral_radius",
 ]
 
 AXES = ("x", "y", "theta")
@@ -229,15 +240,18 @@ class ChainPose:
     r: tuple[np.ndarray, ...]  # R_1, R_2 (3x3 each)
     m_x: tuple[np.ndarray, ...]  # each arm's own grasp-space inertia J^-T M J^-1 (for the report)
 
-    def gains(self, kd: Sequence[Sequence[float]], lam: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
-        """(K_cr, (K Lambda)_cr) = sum_i R_i^T K_i R_i, sum_i R_i^T K_i Lambda_i R_i."""
-        k = sum(r.T @ np.diag(kd[i]) @ r for i, r in enumerate(self.r))
+    def gains(self, kd: Sequence[Sequence[float]], lam: Sequence[Sequence[float]],
+              m_hat: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(K_cr, (K Lambda)_cr) = sum_i R_i^T K_i R_i, sum_i R_i^T K_i Lambda_i R_i. ``m_hat``:
+        the fraction of each arm's M_x the FATAC's M^ has learned; its M^ v' term carries
+        -M^ Lambda e', a rate feedback that adds sum_i R_i^T m_hat M_x,i Lambda_i R_i to K_cr."""
+        k = sum(r.T @ (np.diag(kd[i]) + m_hat * self.m_x[i] @ np.diag(lam[i])) @ r for i, r in enumerate(self.r))
         kl = sum(r.T @ np.diag(np.asarray(kd[i]) * np.asarray(lam[i])) @ r for i, r in enumerate(self.r))
         return k, kl
 
 
 def closed_loop_matrix(pose: ChainPose, kd: Sequence[Sequence[float]], lam: Sequence[Sequence[float]], dt: float,
-                       tau: float, cutoff_hz: float, filter_order: int = 2) -> np.ndarray:
+                       tau: float, cutoff_hz: float, filter_order: int = 2, m_hat: float = 0.0) -> np.ndarray:
     """The one-period map of the sampled-data loop of limit 3 (module docstring), on the
     closed chain: M_cr e'' + B_cr e' = U(t), U_k = -K_cr r_k - (K Lambda)_cr e_k (the fused
     midpoint error e and its filtered rate r: every grasp error is R_i of them). State: the
@@ -245,7 +259,7 @@ def closed_loop_matrix(pose: ChainPose, kd: Sequence[Sequence[float]], lam: Sequ
     tau after a read). ``kd``: per arm K_d x output_scale per axis; ``tau`` in [0, dt]."""
     if not 0.0 <= tau <= dt:
         raise ValueError(f"delay {tau} s outside [0, dt = {dt}] s")
-    k_cr, kl_cr = pose.gains(kd, lam)
+    k_cr, kl_cr = pose.gains(kd, lam, m_hat)
     m_inv = np.linalg.inv(pose.m_cr)
     a = np.zeros((6, 6))
     a[:3, 3:] = np.eye(3)
@@ -515,8 +529,9 @@ def limits(p: RateParams, rate_hz: float, delay_s: float) -> list[Limit]:
         for i, ax in enumerate(AXES):
             out.append(Limit("Lambda dt", f"arm {m + 1} axis {ax}", p.lam[m][i] * dt, k_bound))
     if p.poses:
-        rho = max(spectral_radius(closed_loop_matrix(ps, p.kd, p.lam, dt, delay_s, f_joint, p.joint_filter_order))
-                  for ps in p.poses)
+        # as started (M^ = 0) and adapted (M^ = M: the M^ v' term's -M Lambda e' feedback)
+        rho = max(spectral_radius(closed_loop_matrix(ps, p.kd, p.lam, dt, delay_s, f_joint, p.joint_filter_order,
+                                                     m_hat)) for ps in p.poses for m_hat in (0.0, 1.0))
         out.append(Limit("the sampled-data loop's spectral radius", "the chain", rho, 1.0))
         for i, ax in enumerate(AXES):
             worst = 180.0
