@@ -35,8 +35,10 @@ def run(tmp_path_factory):
     data = load_config(RIG).model_dump(by_alias=True, exclude_none=True)
     data["simulation"]["initial_midpoint"] = PARKED
     cfg = validate_config(data, source="rig.yaml parked off the circle")
+    # the plan itself, as X_d(t): without the delay compensation's lead (X_d(t + dt/2 + tau),
+    # docs/discrete-time.md section 8)
     d = Daemon(RunOptions(RIG, trajectory="circle", duration=1.0, approach_s=APPROACH_S,
-                          out_dir=tmp_path_factory.mktemp("runs")), cfg)
+                          out_dir=tmp_path_factory.mktemp("runs"), delay_compensation=False), cfg)
     ref, orig = [], d.controller.update
 
     def update(t, q, qd, x_des, xd_des, xdd_des, *a, **k):
