@@ -13,7 +13,8 @@ One tick:
 
 Around the loop: configure refuses to start (a user error, exit 2, nothing moves) on a FAULT or
 ESTOP latched by an earlier run (``latch_store``), measured joints outside their ranges or a
-planned motion out of reach (``reachability``); a pressed e-stop or implausible sensors latch
+planned motion out of reach (``reachability``), a loop rate outside the gains' discrete-time
+limits (``control.rate_limits``, docs/discrete-time.md); a pressed e-stop or implausible sensors latch
 FAULT. Every state change goes to systemd (STATUS=), to the recording (an event) and, for
 FAULT/ESTOP, to the state directory. Any exception ends in FAULT with safe outputs and a
 summary; shutdown keeps pinging systemd's watchdog while it waits.
@@ -372,8 +373,8 @@ class Daemon:
 
     def _configure(self) -> None:
         """INIT -> READY, or a refusal before anything moves: a latch left by an earlier run,
-        the e-stop pressed, measured joints outside their ranges, a planned pose out of reach
-        (StartRefused, exit 2); implausible sensors (HalError -> FAULT, latched)."""
+        the e-stop pressed, measured joints outside their ranges, a planned pose out of reach,
+        a rate the gains do not suit (StartRefused, exit 2); implausible sensors (HalError -> FAULT, latched)."""
         o = self.opts
         if self.latch_store is not None:
             rec = self.latch_store.load()
