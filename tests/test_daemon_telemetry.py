@@ -139,7 +139,9 @@ def test_vfc_force_and_weight_norms(run):
     wn = ents["/fatac/weight_norm"].scalars()
     limit = load_config(RIG).fatac.manipulators[0].weight_norm_limit
     assert np.all(wn >= 0) and np.all(wn < limit)
-    assert np.all(wn[0] < 1e-9) and np.all(wn[-1] > 1e-3)  # zero at start, then adapting
+    # zero at start (the first row is after the first tick's update: the delay compensation's
+    # lead, X_d(dt/2 + tau) on the approach's quintic, gives it ~1e-8), then adapting
+    assert np.all(wn[0] < 1e-6) and np.all(wn[-1] > 1e-3)
 
 
 def test_loop_timing_matches_the_run_summary(run):
