@@ -13,10 +13,18 @@ One tick:
 
 Around the loop: configure refuses to start (a user error, exit 2, nothing moves) on a FAULT or
 ESTOP latched by an earlier run (``latch_store``), measured joints outside their ranges or a
-planned motion out of reach (``reachability``); a pressed e-stop or implausible sensors latch
+planned motion out of reach (``reachability``), a loop rate outside the gains' discrete-time
+limits (``control.rate_limits``, docs/discrete-time.md); a pressed e-stop or implausible sensors latch
 FAULT. Every state change goes to systemd (STATUS=), to the recording (an event) and, for
 FAULT/ESTOP, to the state directory. Any exception ends in FAULT with safe outputs and a
 summary; shutdown keeps pinging systemd's watchdog while it waits.
+
+The loop never reads the plant's truth (DESIGN). It keeps its start on the clock the emulator
+stamps its truth record with (``_t_start``) and the trajectory; after the loop, the HAL closed
+and the outputs safe, ``_truth_score`` fetches the emulator's record of the run's window (the
+in-process rig's, or over the control channel of the ``--daq`` server) and scores the true
+midpoint against X_d there (:mod:`coopbeam_rt.truth_scoring`): ``rmse_true_m_m_rad`` in the
+summary, and ``rmse_true_source`` saying where it came from or why there is none.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import numpy as np
 
 from coopbeam_rt import factory, reachability
 from coopbeam_rt.configuration import RigConfig, load_config, system_params
+from coopbeam_rt.control import rate_limits
 from coopbeam_rt.control import trajectory as traj
 from coopbeam_rt.errors import UserError
 from coopbeam_rt.estimation import Estimator
@@ -46,6 +55,7 @@ from coopbeam_rt.loop import LockstepClock, TimingStats, WallClock
 from coopbeam_rt.monitors import Monitors
 from coopbeam_rt.run_metrics import RunMetrics
 from coopbeam_rt.safety import SafetyLatch, State, Transition
+from coopbeam_rt.truth_scoring import TruthScore
 from hal.base import HalError
 from hal.frame import Command
 
@@ -60,6 +70,12 @@ NI_RATE_HZ = 100.0
 TELEMETRY_DRAIN_S = 10.0
 #: closing the HAL (safe outputs, then the tasks) over gRPC: two devices, a few deadline-bound calls
 HAL_CLOSE_BUDGET_S = 5.0
+#: the truth fetch after the run, per control-channel call (a real NI device server answers
+#: UNIMPLEMENTED at once; a dead server must not hold up the summary)
+TRUTH_RPC_TIMEOUT_S = 2.0
+#: at most this many truth rows are scored (a longer record is decimated evenly): X_d is
+#: evaluated per row in Python, ~1 s per 100 000 rows
+TRUTH_MAX_ROWS = 200_000
 
 
 class StartRefused(UserError):
@@ -100,6 +116,16 @@ class RunOptions:
     # planned joint angles must stay this far inside their ranges: room for the tracking error
     # and the gear backlash (<= 0.035 rad on the rig), so a planned pose never trips a limit
     plan_margin_rad: float = 0.05
+    # the read-to-actuation delay the rate check assumes (s); None: a third of a period on ni,
+    # the compute on sim, or lockstep_delay_s when that is set (control.rate_limits)
+    expected_delay_s: Optional[float] = None
+    # lockstep only: the emulator runs this long on the previous command between the read and
+    # the write (the rest of the period after it), as the HIL rig's plant does during the HAL
+    # round; 0: the plain lockstep (no read-to-write delay)
+    lockstep_delay_s: float = 0.0
+    # lead the targets by dt/2 + the expected delay and predict the measured pose as far
+    # (docs/discrete-time.md section 8); None: the config's fatac.delay_compensation
+    delay_compensation: Optional[bool] = None
 
 
 def default_period_s(backend: str, cfg: RigConfig) -> float:
@@ -153,9 +179,12 @@ class Daemon:
         self.controller = factory.cooperative_controller(cfg, self.dt)  # the loop's dt (ClampedVFC)
         self.drive = factory.drive_model(cfg)
         # filter cut-offs at their design values, capped below Nyquist for slow (HIL) rates
-        nyq = 0.5 / self.dt
-        self.estimator = Estimator(self.params, self.dt, joint_cutoff_hz=min(30.0, 0.6 * nyq),
-                                   vibration_cutoff_hz=min(150.0, 0.8 * nyq))
+        f_joint, f_vib = rate_limits.filter_cutoffs_hz(self.dt)
+        self.estimator = Estimator(self.params, self.dt, joint_cutoff_hz=f_joint, vibration_cutoff_hz=f_vib)
+        if not 0.0 <= opts.lockstep_delay_s < self.dt:
+            raise UserError(f"the lockstep delay {opts.lockstep_delay_s:g} s must lie in [0, {self.dt:g}) s")
+        self.delay_s = self._expected_delay_s()
+        self._lead_s = 0.0  # the targets' lead (delay compensation), set at configure
         # one fusion per tick: the controller reads the estimator's (same q, same rates)
         self._prefused = self.controller.grasp_feedback != "per_arm" and \
             self.controller.fusion.mode == self.estimator.fusion.mode
@@ -180,6 +209,9 @@ class Daemon:
         self._frame = None  # the last sensor frame (the fault tick's telemetry row)
         self._stopping_sent = False  # STOPPING=1 went to systemd
         self._x_des = (0.0, 0.0, 0.0)  # this tick's X_d (telemetry, metrics)
+        # the loop's start on the clock the emulator's truth record is stamped with (monotonic
+        # on the wall clock, the virtual time in lockstep); None until the loop starts
+        self._t_start: Optional[float] = None
         self._ramp_t0: Optional[float] = None  # start of the STOPPING ramp
         self.run_dir = new_run_dir(opts.out_dir)
         # the summary's RMSE and deflection as running sums: constant memory however long the
@@ -358,8 +390,8 @@ class Daemon:
 
     def _configure(self) -> None:
         """INIT -> READY, or a refusal before anything moves: a latch left by an earlier run,
-        the e-stop pressed, measured joints outside their ranges, a planned pose out of reach
-        (StartRefused, exit 2); implausible sensors (HalError -> FAULT, latched)."""
+        the e-stop pressed, measured joints outside their ranges, a planned pose out of reach,
+        a rate the gains do not suit (StartRefused, exit 2); implausible sensors (HalError -> FAULT, latched)."""
         o = self.opts
         if self.latch_store is not None:
             rec = self.latch_store.load()
@@ -388,7 +420,42 @@ class Daemon:
         if problem:
             raise StartRefused(f"not starting: {problem} (the approach from the measured pose takes "
                                f"the first {o.approach_s:g} s)")
+        problem = self._rate_problem(q)
+        if problem:
+            raise StartRefused(f"not starting: {problem}")
+        comp = self.cfg.fatac.delay_compensation if o.delay_compensation is None else o.delay_compensation
+        if comp:  # the command acts over [t + delay, t + dt + delay]: lead to its centre
+            self._lead_s = 0.5 * self.dt + self.delay_s
+            self.controller.predict_s = self._lead_s
         self.latch.configured()  # -> READY=1
+
+    def _expected_delay_s(self) -> float:
+        """The read-to-actuation delay the rate check assumes (RunOptions.expected_delay_s)."""
+        o = self.opts
+        if o.expected_delay_s is not None:
+            return float(o.expected_delay_s)
+        if o.clock == "lockstep" and o.lockstep_delay_s > 0:
+            return float(o.lockstep_delay_s)
+        return rate_limits.expected_delay_s(o.backend, self.dt)
+
+    def _rate_problem(self, q) -> Optional[str]:
+        """Why the loop rate does not suit the gains (control.rate_limits, docs/discrete-time.md),
+        checked over the planned motion's poses; None when it does."""
+        cfg = self.cfg
+        if cfg.fatac.mode != "per_manipulator" or cfg.actuation is None:
+            return None  # the limits cover the rig's per-manipulator FATACs
+        rate = 1.0 / self.dt
+        if not self.delay_s <= self.dt:
+            return (f"at {rate:g} Hz, the expected read-to-actuation delay {self.delay_s:.3g} s is above the "
+                    f"period {self.dt:.3g} s (docs/discrete-time.md)")
+        n = max(2, int(math.ceil(self._duration() / 0.1)))
+        mids = [self.trajectory.sample_rows(self._duration() * k / n)[0] for k in range(n + 1)]
+        planned = rate_limits.plan_joint_poses(mids, self.params, reachability.elbow_signs(q))
+        bad = rate_limits.check_rate(rate_limits.rate_params(cfg, planned), rate, self.delay_s)
+        if not bad:
+            return None
+        more = f" (and {len(bad) - 1} more limit(s))" if len(bad) > 1 else ""
+        return bad[0].message(rate) + more
 
     def _fault(self, reason: str, estop: bool = False) -> None:
         """Safe outputs first, then latch (STATUS=, event, persisted latch: _on_transition),
@@ -442,10 +509,20 @@ class Daemon:
             if self.rig is None:
                 raise HalError("lockstep needs the in-process emulator (--backend sim)")
             clock = LockstepClock(dt, self.rig.step)
+            lag, rig = o.lockstep_delay_s, self.rig
+            if lag > 0:  # the plant runs on the previous command during the "HAL round"
+                def delayed_read(read=self.hal.read):
+                    frame = read()
+                    rig.step(lag)
+                    return frame
+
+                self.hal.read = delayed_read
+                clock = LockstepClock(dt, lambda p: rig.step(p - lag))
         else:
             clock = WallClock(dt, o.overrun, spin_s=min(o.spin_s, 0.5 * dt))
             if self.rig is not None:  # the in-process emulator steps inside each tick
                 rig_step = self.rig.step
+                self.rig.clock = time.monotonic  # its truth record on the wall clock, as the HAL's
             if o.realtime:
                 try:
                     from coopbeam_rt.rt.realtime import configure_realtime
@@ -457,11 +534,15 @@ class Daemon:
         self.latch.start()
         self._ramp_t0 = None
         clock.start()
+        # trajectory time tau = (truth stamp) - _t_start. Wall clock: the deadlines' anchor, on
+        # time.monotonic (RigIO.clock; the emulator server's stamps, same host). Lockstep: the
+        # HAL's clock is the loop's virtual time (0 here), which the in-process rig's clock (its
+        # plant time, from 0 at its reset) follows period by period
+        self._t_start = clock.t0 if isinstance(clock, WallClock) else self.hal.clock()
         stats = self.stats
         est, hal, latch, cmd = self.estimator, self.hal, self.latch, self.cmd
         perf = time.perf_counter
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
-        plant = self.rig.plant if self.rig is not None else None
         metrics = self.metrics
         io_stall_s = o.io_stall_s
         next_report = o.report_s if o.report_s > 0 else math.inf
@@ -506,8 +587,7 @@ class Daemon:
             x_des = self._x_des
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
-            metrics.add(t, x_des, est.midpoint_rows, frame.deflection,
-                        plant.midpoint() if plant is not None else None)
+            metrics.add(t, x_des, est.midpoint_rows, frame.deflection)  # no truth in the loop
             if latch.state is State.STOPPED:
                 break
             self.pinger.poll(t)
@@ -535,7 +615,9 @@ class Daemon:
         if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
             latch.stop(self._stop_requested or "trajectory complete")  # STOPPING=1: _on_transition
         x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t, duration))
-        self._x_des = x_des
+        self._x_des = x_des  # scored against the pose read now
+        if self._lead_s:  # delay compensation: the targets where this tick's command acts
+            x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t + self._lead_s, duration))
         if latch.state is State.STOPPING:
             self._ramp_t0 = t if self._ramp_t0 is None else self._ramp_t0
             xd_des = xdd_des = _ZERO3
@@ -552,6 +634,62 @@ class Daemon:
         return None if reason is None else (reason, False)
 
     # --- summary ----------------------------------------------------------------------------
+    def _truth_score(self) -> "tuple[Optional[TruthScore], str]":
+        """After the loop (outputs safe): the run scored against the emulator's truth record over
+        the estimate's window (RunMetrics: ``track_from_s`` to the last tick scored), and a line
+        saying where the truth came from, or why there is none. Never raises."""
+        from coopbeam_rt.truth_scoring import score_truth
+
+        m = self.metrics
+        if self._t_start is None or not m.tracked:
+            return None, "none: no tracked window (the loop scored no tick after the approach)"
+        grpc_target = getattr(self.hal, "grpc_target", None)
+        if self.rig is None and grpc_target is None:
+            return None, "none: a real rig (local NI-DAQmx) has no truth record"
+        duration = self._duration()
+        trajectory = self.trajectory
+
+        def x_des(tau: float) -> Sequence[float]:
+            return trajectory.sample_rows(min(tau, duration))[0]
+
+        tol = 1e-9
+        t0, t1 = self._t_start + m.track_from_s - tol, self._t_start + m.last_t + tol
+        try:
+            if self.rig is not None:
+                rec = self.rig.truth
+                w = rec.window(t0, t1, stride=max(1, -(-len(rec) // TRUTH_MAX_ROWS)))
+                t_s, mid, period = w.rows[:, 0], w.rows[:, 1:4], self.dt  # the rig steps by the loop period
+                span = (w.oldest_s, w.newest_s)
+                source = "in-process emulator record"
+                incomplete = not w.complete
+            else:
+                import grpc
+
+                from hal.emulator_control import ControlClient
+
+                try:
+                    with ControlClient(grpc_target, timeout_s=TRUTH_RPC_TIMEOUT_S) as client:
+                        got = client.truth(t0, t1, max_rows=TRUTH_MAX_ROWS)
+                except grpc.RpcError as exc:
+                    code = exc.code() if callable(getattr(exc, "code", None)) else None
+                    if code == grpc.StatusCode.UNIMPLEMENTED:
+                        return None, (f"none: the DAQ server at {grpc_target} does not serve the emulator's "
+                                      "control channel (a real NI gRPC device server has no truth)")
+                    return None, f"none: the truth fetch from {grpc_target} failed: {code}: {exc.details()}"
+                t_s, mid, period = got.t_s, got.midpoint, got.dt_s
+                span = (math.nan, math.nan) if got.oldest_s is None else (got.oldest_s, got.newest_s)
+                source = f"emulator truth record over the control channel ({grpc_target})"
+                incomplete = got.status in ("partial", "evicted")
+            score = score_truth(t_s, mid, x_des, self._t_start, m.track_from_s, m.last_t,
+                                period_s=period, tolerance_s=tol, record_span=span)
+        except Exception as exc:  # noqa: BLE001 - the run is over and safe; the score is a report
+            log.exception("scoring against the emulator's truth")
+            return None, f"none: scoring failed: {type(exc).__name__}: {exc}"
+        if score.rmse is None:
+            why = score.reason + (" (the record's start was evicted)" if incomplete else "")
+            return score, f"none: {source}: {why}"
+        return score, source
+
     def _summary(self, t_wall0: float) -> dict:
         o, m = self.opts, self.metrics
         rmse = m.rmse
@@ -577,8 +715,14 @@ class Daemon:
             "telemetry": {"sink": self.opts.telemetry, **(self.telemetry_stats or {})},
             "run_dir": str(self.run_dir),
         }
-        if m.rmse_true is not None:
-            summary["rmse_true_m_m_rad"] = m.rmse_true
+        score, source = self._truth_score()
+        if score is not None and score.rmse is not None:
+            summary["rmse_true_m_m_rad"] = score.rmse
+            summary["rmse_true_samples"] = score.samples
+            # how far the score can move with the record's stamps up to one period off
+            summary["rmse_true_alignment_bound_m_m_rad"] = score.alignment_bound
+            summary["rmse_true_max_gap_s"] = score.max_gap_s  # > one period: the emulator slipped
+        summary["rmse_true_source"] = source
         if self.rig is not None:
             summary["emulator_true_midpoint_m"] = [float(v) for v in self.rig.plant.midpoint()]
             # what the emulated drivers put on the motors after the daemon closed the HAL

@@ -13,10 +13,11 @@ sensors are "coupled with the motors", but a sensor on the motor side would hide
 the paper says made link 2 shake, and the controller's task is the link's pose. (Plant offers
 both; ``hall_reads`` = "motor" switches to the gearbox-output angles.)
 
-The rig is the emulator's truth (:class:`sim_rig.truth.RigTruth`, drawn from the seed around
-the emulator's own hardware and the config's ``plant`` section): true motors, link lengths and
-bases in the plant, true Hall offsets and gains, the true strain gauge. ``seed`` (default
-``wiring.emulation.seed``) selects that truth and the noise, one seed for one reproducible rig.
+The rig is the emulator's truth (:class:`sim_rig.truth.RigTruth`, ``rig_truth``: drawn from
+the seed around the emulator's own hardware and the config's ``plant`` section): true motors,
+link lengths and bases in the plant, true Hall offsets and gains, the true strain gauge.
+``seed`` (default ``wiring.emulation.seed``) selects that truth and the noise, one seed for one
+reproducible rig. (``truth`` is the other truth: the record of what the plant did.)
 
 The plant starts at rest at the configured midpoint pose with the gears preloaded by the static
 holding torques (as a rig parked on its brakes), the beam in its static sag.
@@ -37,6 +38,7 @@ from sim_rig.actuators.gearbox import BacklashParams
 from sim_rig.daq.harness import Harness
 from sim_rig.plant.plant import Plant
 from sim_rig.truth import RigTruth
+from sim_rig.truth_record import TruthRecord
 
 __all__ = ["EmulatedRig", "RealTimeRunner"]
 
@@ -52,31 +54,36 @@ class EmulatedRig:
         faults=None,
         wiring: Optional[WiringConfig] = None,
         hall_reads: Literal["joint", "motor"] = "joint",
-        truth: Optional[RigTruth] = None,
+        rig_truth: Optional[RigTruth] = None,
     ) -> None:
-        """``seed``: the emulator's seed (truth, noise, fault jitter; default
-        ``wiring.emulation.seed``); ``truth`` replaces the drawn truth (e.g.
+        """``seed``: the emulator's seed (its truth, noise, fault jitter; default
+        ``wiring.emulation.seed``); ``rig_truth`` replaces the drawn truth (e.g.
         ``RigTruth.from_config(cfg, scale=0)``, the exact emulator)."""
         if cfg.wiring is None:
             raise ValueError("the config has no wiring section: the emulator needs the channel map")
         self.cfg = cfg
         em = cfg.wiring.emulation
         self.seed = int(seed if seed is not None else (em.seed if em is not None else 0))
-        self.truth = truth if truth is not None else RigTruth.from_config(cfg, self.seed)
-        assert self.truth.params is not None and self.truth.motors is not None
-        self.params = self.truth.params
+        self.rig_truth = rig_truth if rig_truth is not None else RigTruth.from_config(cfg, self.seed)
+        assert self.rig_truth.params is not None and self.rig_truth.motors is not None
+        self.params = self.rig_truth.params
         backlash = BacklashParams() if em is None or em.backlash_rad is None else BacklashParams(
             dead_band=tuple(v for arm in em.backlash_rad for v in arm))
-        self.plant = Plant(self.params, motors=self.truth.motors, backlash=backlash,
+        self.plant = Plant(self.params, motors=self.rig_truth.motors, backlash=backlash,
                            n_modes=cfg.beam_model.n_modes, n_elements=cfg.beam_model.n_elements)
         kwargs: dict = {"seed": self.seed}
         if faults is not None:
             kwargs["faults"] = faults
-        self.harness = Harness.from_config(cfg, wiring=wiring, truth=self.truth, **kwargs)
+        self.harness = Harness.from_config(cfg, wiring=wiring, rig_truth=self.rig_truth, **kwargs)
         self.gauge_x = cfg.wiring.calibration.strain_gauge.position_m
         self.hall_reads = hall_reads
         self.dt = cfg.simulation.dt_s
         self._volts = np.zeros((2, 3))
+        #: what the plant really did, one row per step (sim_rig.truth_record), stamped by
+        #: ``clock``: None = the rig's own virtual time (``plant.t``, the time a lockstep loop
+        #: advances it by); a wall-clock user sets ``time.monotonic`` (the HAL's clock)
+        self.truth = TruthRecord.for_period(self.dt)
+        self.clock = None
         self.reset(seed=seed)
 
     @property
@@ -99,6 +106,16 @@ class EmulatedRig:
         tau = np.concatenate(sub.task_to_joint_torques(x, u))
         self.plant.reset(x, seed=self.seed if seed is None else seed, modes=sag, preload=tau)
         self.sense()
+        self.truth.clear()  # a new timeline: the plant's clock restarts
+        self.record_truth()
+
+    def record_truth(self) -> None:
+        """Append the present true state to ``truth``: it is current from now on (the sensor
+        pins show it until the next step)."""
+        p = self.plant
+        x = p._x  # the state itself (no copy per step), not the read-out API a user would call
+        self.truth.append(p.t if self.clock is None else self.clock(), x[0], x[1], x[2],
+                          p.deflection(0.0), p.deflection(self.gauge_x))
 
     def joint_angles(self) -> np.ndarray:
         """What the Hall sensors see (2, 3)."""
@@ -120,6 +137,7 @@ class EmulatedRig:
         self.plant.step(dt, v, open_circuit=coast)
         self.harness.advance(dt)
         self.sense()
+        self.record_truth()
         self._volts = v
         return v
 

@@ -35,7 +35,7 @@ def build(cfg, vfc: Any = "config", *, seed: int | None = None, feedback: str = 
     from hal.frame import Command
     from sim_rig.rig import EmulatedRig
 
-    rig = EmulatedRig(cfg, seed=seed, truth=truth)
+    rig = EmulatedRig(cfg, seed=seed, rig_truth=truth)
     io = SimIO(cfg, rig.system).configure()
     io.activate()
     dt = cfg.simulation.dt_s

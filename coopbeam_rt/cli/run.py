@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from coopbeam_rt.cli.argtypes import cpu_list, positive_float, seed
+from coopbeam_rt.cli.argtypes import add_daq_argument, cpu_list, positive_float, seed
 from coopbeam_rt.errors import UserError
 from hal.backends import BACKENDS
 
@@ -21,8 +21,7 @@ def add_run_arguments(p: argparse.ArgumentParser, default_config: Path | None) -
                    metavar="FILE", help="rig config (YAML)")
     p.add_argument("--backend", choices=BACKENDS, default="sim",
                    help="sim: the in-process emulated rig; ni: NI USB-6211s through nidaqmx")
-    p.add_argument("--daq", default=None, metavar="grpc://HOST:PORT",
-                   help="ni backend: a remote NI-DAQmx (or the emulator server) over gRPC")
+    add_daq_argument(p, "ni backend: a remote NI-DAQmx (or the emulator server) over gRPC")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="seconds of trajectory after the approach (default: simulation.duration_s)")
     p.add_argument("--trajectory", choices=("config", "circle", "hold"), default="config")
@@ -116,8 +115,8 @@ def _table(s: dict) -> None:
         ("final state", s["final_state"]),
         ("faults", "; ".join(s["faults"]) or "none"),
         ("RMSE x / y / theta", f"{s['rmse_x_m']:.3e} m / {s['rmse_y_m']:.3e} m / {s['rmse_theta_rad']:.3e} rad"),
-        *([("RMSE vs the true pose", " / ".join(f"{v:.3e}" for v in s["rmse_true_m_m_rad"]) + "  (emulator truth)")]
-          if "rmse_true_m_m_rad" in s else []),
+        ("RMSE vs the true pose", " / ".join(f"{v:.3e}" for v in s["rmse_true_m_m_rad"]) + "  (emulator truth)"
+         if "rmse_true_m_m_rad" in s else s.get("rmse_true_source", "none")),
         ("paper Table 6", "6.108e-03 m / 7.392e-03 m / 1.510e-02 rad"),
         ("deflection peak / RMS", f"{s['deflection_peak_m'] * 1e3:.3f} mm / {s['deflection_rms_m'] * 1e3:.3f} mm"),
         ("compute p50 / p99", f"{t['compute'].get('p50_us', float('nan')):.0f} us / {t['compute'].get('p99_us', float('nan')):.0f} us"),

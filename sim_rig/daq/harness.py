@@ -71,7 +71,7 @@ class Harness:
         self,
         wiring: WiringConfig,
         *,
-        truth: Optional[RigTruth] = None,
+        rig_truth: Optional[RigTruth] = None,
         strain_sensitivity_v_m: Optional[float] = None,
         deflection_per_curvature_m2: Optional[float] = None,
         seed: Optional[int] = None,
@@ -81,7 +81,7 @@ class Harness:
         limit_params: Optional[Mapping[tuple[int, int, str], LimitParams]] = None,
         sensor_supply_v: Optional[float] = None,
     ) -> None:
-        """``truth``: the rig's true sensors (default: ``RigTruth.from_wiring(wiring, seed)``);
+        """``rig_truth``: the rig's true sensors (default: ``RigTruth.from_wiring(wiring, seed)``);
         ``deflection_per_curvature_m2`` turns its strain gain (jig terms, V/m) into V per 1/m,
         ``strain_sensitivity_v_m`` sets that directly. ``hall_params[(m, j)]`` /
         ``limit_params[(m, j, end)]`` (m, j 1-based) replace the true parameters of one sensor;
@@ -91,7 +91,7 @@ class Harness:
         emu = emulation or wiring.emulation or EmulationConfig()
         self.emulation = emu
         self.seed = int(emu.seed if seed is None else seed)
-        self.truth = truth if truth is not None else RigTruth.from_wiring(wiring, self.seed)
+        self.rig_truth = rig_truth if rig_truth is not None else RigTruth.from_wiring(wiring, self.seed)
         cal = wiring.calibration
         self.time_s = 0.0
         self.joint_angles_rad = np.zeros((2, 3))
@@ -118,7 +118,7 @@ class Harness:
         for m in (1, 2):
             row = []
             for j in (1, 2, 3):
-                params = (hall_params or {}).get((m, j)) or self.truth.hall_params(
+                params = (hall_params or {}).get((m, j)) or self.rig_truth.hall_params(
                     3 * (m - 1) + j - 1, emu.hall_noise_v)
                 row.append(HallSensor981HE(params, NoiseStream(seed_sequence(self.seed, 1, m, j))))
             self.halls.append(row)
@@ -148,12 +148,12 @@ class Harness:
                     "the strain gauge needs strain_sensitivity_v_m or deflection_per_curvature_m2 "
                     "(Harness.from_config computes it from the plant beam)"
                 )
-            strain_sensitivity_v_m = self.truth.strain_gain_v_per_m * deflection_per_curvature_m2
+            strain_sensitivity_v_m = self.rig_truth.strain_gain_v_per_m * deflection_per_curvature_m2
         self.strain = StrainGaugeAmplifier(
             StrainParams(
                 position_m=sc.position_m,
                 sensitivity_v_m=strain_sensitivity_v_m,
-                offset_v=self.truth.strain_offset_v,
+                offset_v=self.rig_truth.strain_offset_v,
                 drift_v_per_s=emu.strain_drift_v_per_s,
                 noise_v=emu.strain_noise_v,
                 rail_low_v=sc.rail_low_v,
@@ -193,8 +193,8 @@ class Harness:
 
     @classmethod
     def from_config(cls, cfg: "RigConfig", *, wiring: Optional[WiringConfig] = None,
-                    truth: Optional[RigTruth] = None, **kwargs: Any) -> "Harness":
-        """Build from a loaded rig config: ``truth`` default ``RigTruth.from_config(cfg, seed)``
+                    rig_truth: Optional[RigTruth] = None, **kwargs: Any) -> "Harness":
+        """Build from a loaded rig config: ``rig_truth`` default ``RigTruth.from_config(cfg, seed)``
         (the emulator's, from ``cfg.wiring`` even when ``wiring`` replaces the channel map to
         mis-wire on purpose); the strain sensitivity from its jig gain and the jig shape of the
         plant beam at the gauge (:func:`sim_rig.devices.strain.jig_deflection_per_curvature`)."""
@@ -203,12 +203,12 @@ class Harness:
         w = wiring or cfg.wiring
         if w is None or cfg.wiring is None:
             raise ValueError("the config has no wiring section")
-        if truth is None:
-            truth = RigTruth.from_config(cfg, kwargs.get("seed"))
+        if rig_truth is None:
+            rig_truth = RigTruth.from_config(cfg, kwargs.get("seed"))
         if "strain_sensitivity_v_m" not in kwargs and "deflection_per_curvature_m2" not in kwargs:
             kwargs["deflection_per_curvature_m2"] = jig_deflection_per_curvature(
                 cfg.plant.beam.length_m, w.calibration.strain_gauge.position_m)
-        return cls(w, truth=truth, **kwargs)
+        return cls(w, rig_truth=rig_truth, **kwargs)
 
     def _build_plans(self) -> None:
         """Precompute, per manipulator, which pin each sensor output goes to (fast sense())."""

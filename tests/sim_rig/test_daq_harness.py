@@ -30,7 +30,7 @@ def cfg() -> RigConfig:
 def mid_angles(rig: Harness) -> np.ndarray:
     """Every joint at its Hall sensor's true mid-span angle (the rig's truth, not the shipped
     calibration, which is off by the truth's offsets; well inside the limits)."""
-    return np.array([[rig.truth.hall[3 * m + j].offset_rad for j in range(3)] for m in range(2)])
+    return np.array([[rig.rig_truth.hall[3 * m + j].offset_rad for j in range(3)] for m in range(2)])
 
 
 class Io:
@@ -88,7 +88,7 @@ def test_sensors_read_back_through_the_channel_map(cfg: RigConfig) -> None:
     for role in ("hall_sensors[0]", "hall_sensors[1]", "hall_sensors[2]"):
         assert a1[role] == pytest.approx(2.5, abs=noise)  # mid-span: linearity error is 0 there
     # 4 V per turn times the sensor's true slope
-    assert a2["hall_sensors[2]"] == pytest.approx(2.5 + 0.5 * rig.truth.hall[5].gain, abs=noise + lin)
+    assert a2["hall_sensors[2]"] == pytest.approx(2.5 + 0.5 * rig.rig_truth.hall[5].gain, abs=noise + lin)
     assert a1["supply_monitor"] == pytest.approx(5.0, abs=LSB10)
     for d in (a1, a2):
         for j in range(3):
@@ -229,7 +229,7 @@ def test_strain_gauge_through_the_diff_channel(cfg: RigConfig) -> None:
     kappa = w * 24.0 * (4.0 * abs(x) - L) / L**3
     rig.sense(mid_angles(rig), kappa)
     v = io.ai(1)["strain_gauge"]
-    t = rig.truth  # the true gain and offset are in the jig's terms: they read w back
+    t = rig.rig_truth  # the true gain and offset are in the jig's terms: they read w back
     assert (v - t.strain_offset_v) / t.strain_gain_v_per_m == pytest.approx(
         w, abs=4 * 0.002 / abs(t.strain_gain_v_per_m))
     # the shipped (provisional) calibration does not: its gain was derived for mode 1's shape

@@ -203,7 +203,7 @@ def _decode(rig: EmulatedRig, cal_cfg: RigConfig, q: np.ndarray) -> np.ndarray:
 
 def test_the_shipped_calibration_is_off_by_the_truths_offset(cfg: RigConfig) -> None:
     rig = EmulatedRig(cfg, seed=2)
-    true_mid = np.array([[h.offset_rad for h in rig.truth.hall[3 * m:3 * m + 3]] for m in range(2)])
+    true_mid = np.array([[h.offset_rad for h in rig.rig_truth.hall[3 * m:3 * m + 3]] for m in range(2)])
     shipped = np.array([[s.offset_rad for s in arm] for arm in cfg.wiring.calibration.hall.sensors])  # type: ignore[union-attr]
     q = true_mid  # at the true mid-span: no gain or linearity error, only the offset
     err = _decode(rig, cfg, q) - q
@@ -222,13 +222,13 @@ def test_the_calibrated_config_decodes_within_the_gain_and_linearity_error(cfg: 
     cal_cfg = load_config(out)  # loads back through the validator
     assert cal_cfg.wiring.emulation.seed == seed  # type: ignore[union-attr]
     rig = EmulatedRig(cal_cfg)  # the pinned seed: the same truth
-    assert rig.truth.to_dict() == RigTruth.from_config(cfg, seed).to_dict()
+    assert rig.rig_truth.to_dict() == RigTruth.from_config(cfg, seed).to_dict()
     shipped_rig = EmulatedRig(cfg, seed=seed)
     emu = cfg.wiring.emulation  # type: ignore[union-attr]
     lin = emu.hall_linearity_fraction / 0.8 * 2 * math.pi  # rad, peak
     noise = 4 * emu.hall_noise_v / 5.0 / 0.8 * 2 * math.pi
-    mid = np.array([[h.offset_rad for h in rig.truth.hall[3 * m:3 * m + 3]] for m in range(2)])
-    gain = np.array([[h.gain for h in rig.truth.hall[3 * m:3 * m + 3]] for m in range(2)])
+    mid = np.array([[h.offset_rad for h in rig.rig_truth.hall[3 * m:3 * m + 3]] for m in range(2)])
+    gain = np.array([[h.gain for h in rig.rig_truth.hall[3 * m:3 * m + 3]] for m in range(2)])
     worst_shipped = -math.inf
     for d in (-0.4, -0.1, 0.0, 0.15, 0.4):
         q = mid + d
