@@ -152,16 +152,20 @@ def deadline_channel(channel: Any, timeout_s: float) -> Any:
 
 class _Job:
     """One call of a round: ``fn()`` (returns the number of driver calls it made) on a worker;
-    ``exc`` is its exception, ``done`` is set when it has finished."""
+    ``exc`` is its exception; ``wait()`` returns when it has finished.
 
-    __slots__ = ("fn", "exc", "n", "done")
+    "Finished" is a bare lock (held while the job is armed, released when it has run) rather
+    than a ``threading.Event``: an Event is a Condition in Python (a lock allocated and several
+    Python frames per wait and per set), and a round waits for up to 10 of these; the lock is
+    one C call on each side."""
+
+    __slots__ = ("fn", "exc", "n", "_busy")
 
     def __init__(self, fn: Callable[[], int]) -> None:
         self.fn = fn
         self.exc: Optional[BaseException] = None
         self.n = 0
-        self.done = threading.Event()
-        self.done.set()
+        self._busy = threading.Lock()  # held = armed, not yet run
 
     def run(self) -> None:
         try:
@@ -170,13 +174,17 @@ class _Job:
             self.exc = exc
             self.n = 1
         finally:
-            self.done.set()
+            self._busy.release()
 
     def arm(self) -> "_Job":
         self.exc = None
         self.n = 0
-        self.done.clear()
+        self._busy.acquire()
         return self
+
+    def wait(self) -> None:
+        self._busy.acquire()
+        self._busy.release()
 
 
 class _Pool:
@@ -228,6 +236,7 @@ class _Chain:
         n = 0
         for j in self.jobs:
             j.arm().run()
+            j.wait()
             n += j.n
             first = first or j.exc
         if first is not None:
@@ -339,6 +348,8 @@ class _NiDevice(DeviceIO):
         self.sent_do = np.zeros(self.do_buf.shape, dtype=bool)
         self.do_last: list[bool] = []  # the levels the lines hold (when do_valid)
         self.do_valid = False  # do_last is what the lines hold
+        self.ao_last: list[float] = []  # the volts the AO channels hold (when ao_valid)
+        self.ao_valid = False  # ao_last is what the channels hold
         self.ai = self.di = self.ao = self.do = None
         self.ai_reader = self.di_reader = self.ao_writer = self.do_writer = None
         self.pwm_freq: list[float] = []
@@ -403,7 +414,9 @@ class _NiDevice(DeviceIO):
         # that a round hands only real calls to the pool's threads
         writes: list[tuple[Callable[[], int], Optional[Callable[[], bool]]]] = []
         if self.ao_writer is not None:
-            writes.append((self._write_ao, None))
+            # an unchanged AO is skipped only where this device's AI read (every tick) proves
+            # the device is still there: a device without one writes its AO every tick
+            writes.append((self._write_ao, self._ao_needed if self.ai_reader is not None else None))
         if self.do_writer is not None:
             writes.append((self._write_do, self._do_needed))
         writes.extend(((lambda k=k: self._write_co(k)), (lambda k=k: self._co_needed(k))) for k in range(len(self.co)))
@@ -426,8 +439,19 @@ class _NiDevice(DeviceIO):
         self.di_reader.read_one_sample_one_line(self.di_buf, self.timeout)
         return 1
 
+    def _ao_needed(self) -> bool:
+        """The AO channels must be written: a value changed, or what they hold is unknown (an
+        error on this device since the last confirmed write, or never written). A DAQmx AO
+        channel holds its last value, so rewriting an unchanged one only costs an RPC."""
+        return not (self.ao_valid and self.backend.write_on_change and self.sent_ao.tolist() == self.ao_last)
+
     def _write_ao(self) -> int:
+        if self.ai_reader is not None and not self._ao_needed():
+            return 0
+        self.ao_valid = False
         self.ao_writer.write_one_sample(self.sent_ao, self.timeout)
+        self.ao_last = self.sent_ao.tolist()
+        self.ao_valid = True
         return 1
 
     def _do_needed(self) -> bool:
@@ -483,12 +507,14 @@ class _NiDevice(DeviceIO):
         """Wait for this device's launched calls; count them; return the first exception."""
         first = None
         for j in self.pending:
-            j.done.wait()
+            j.wait()
             self.calls += j.n
             first = first or j.exc
         self.pending = []
         self.phase = None
         self.posted = False
+        if first is not None:
+            self.invalidate()  # after any error on this device its next writes are unconditional
         return first
 
     def settle(self) -> None:
@@ -535,6 +561,7 @@ class _NiDevice(DeviceIO):
     def invalidate(self) -> None:
         """Forget what the outputs hold: the next write sends everything (after an error)."""
         self.do_valid = False
+        self.ao_valid = False
         self.co_running = [None] * len(self.co)
 
     def close(self) -> None:
@@ -578,7 +605,7 @@ class NiIO(RigIO):
         daq: Optional[str] = None,
         *,
         concurrency: str = "call",
-        writes: str = "confirmed",
+        writes: str = "posted",
         write_on_change: bool = True,
         rpc_timeout_s: Optional[float] = 1.0,
         io_timeout_s: float = 1.0,
@@ -660,6 +687,12 @@ class NiIO(RigIO):
             if exc is not None and failed is None:
                 failed = (i, exc)
         return failed
+
+    def wait_posted(self) -> None:
+        """Wait until every posted write has been answered. A failure is not raised here: it
+        stays the next ``read()``/``write()``'s, as without this call. For tests and tools that
+        look at the outputs from elsewhere right after a ``write()`` (the emulator's truth)."""
+        self._round.drain()
 
     def safe(self) -> None:
         """The safe levels, always confirmed (never posted): when this returns they are out."""

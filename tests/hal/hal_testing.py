@@ -119,3 +119,26 @@ def miswired(cfg: RigConfig, **md10c: Any) -> RigConfig:
     drivers = d0.drivers.model_copy(update={"md10c": d0.drivers.md10c.model_copy(update=md10c)})
     bad = d0.model_copy(update={"drivers": drivers})
     return cfg.model_copy(update={"wiring": cfg.wiring.model_copy(update={"devices": (bad, d1)})})
+
+
+class AfterPostedWrites(ControlClient):
+    """``ctl``'s calls, but the emulator's truth (``state``) and its counts (``stats``) are read only once every posted
+    write of ``hals`` has been answered. The ni backend posts its writes by default
+    (``write()`` returns once they are issued), so "write, then look at the pins from the
+    emulator's side" needs the write to have landed first; whether a posted write's *failure*
+    reaches the loop is tested on its own (test_ni_grpc.py)."""
+
+    def __init__(self, ctl: ControlClient, hals: list[Any]) -> None:  # noqa: D107 - no channel
+        self.ctl = ctl
+        self.hals = hals
+
+    def call(self, op: str, **kwargs: Any) -> dict[str, Any]:
+        if op in ("state", "stats"):  # the truth and the RPC counts include every write made
+            for io in self.hals:
+                wait = getattr(io, "wait_posted", None)
+                if wait is not None:
+                    wait()
+        return self.ctl.call(op, **kwargs)
+
+    def close(self) -> None:
+        pass  # the fixture closes the real client

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pytest
 from hal_testing import (
+    AfterPostedWrites,
     arm_stopped,
     hall_error_bound,
     miswired,
@@ -91,7 +92,7 @@ def backend(emulated: Emulated, cfg) -> Iterator[tuple[Callable[..., RigIO], Con
         made.append(io)
         return io
 
-    yield make, emulated.ctl
+    yield make, AfterPostedWrites(emulated.ctl, made)
     for io in made:
         io.close()
     emulated.ctl.set_pose(held_pose(cfg))
@@ -104,6 +105,16 @@ def settle(ctl: ControlClient) -> dict[str, Any]:
 
 
 MIXED = [[0.4, -0.3, 0.6], [-0.5, 0.2, -0.7]]
+
+
+def write_and_next(io: RigIO, c: Command) -> None:
+    """``io.write(c)``, and if the backend posts its writes (ni's default: ``write()`` returns
+    once they are issued) the next tick's ``read()``, which is where a posted write's failure
+    is raised (one period later at most). A backend that confirms its writes must raise in
+    ``write()`` itself: the read is not tried."""
+    io.write(c)
+    if getattr(io, "posted_writes", False):
+        io.read()
 
 
 def driving(make, read_first: bool = False) -> tuple[Any, Command]:
@@ -261,7 +272,7 @@ def test_a_daq_removed_mid_run_faults_with_its_code_and_the_other_device_goes_sa
     fid = ctl.remove_daq("Dev2")
     try:
         with pytest.raises(HalError) as err:
-            io.read() if fails_on == "read" else io.write(c)
+            io.read() if fails_on == "read" else write_and_next(io, c)
         assert err.value.code == DEVICE_REMOVED
         assert io.state is State.ERROR and io.fault is err.value
         s = settle(ctl)
@@ -342,7 +353,7 @@ def test_a_counter_routed_to_an_input_only_pfi_fails_on_start_and_outputs_stay_s
     c = Command()
     c.duty[0, 2] = 0.5  # the MD10C's counter starts: the route is checked
     with pytest.raises(HalError) as err:
-        io.write(c)
+        write_and_next(io, c)  # the read alone would not fail: only the counter's start does
     assert err.value.code == ROUTE_NOT_SUPPORTED
     s = settle(ctl)
     assert arm_stopped(s, 1) and arm_stopped(s, 2)

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from hal_testing import arm_stopped, hall_error_bound, outputs_safe
+from hal_testing import AfterPostedWrites, arm_stopped, hall_error_bound, outputs_safe
 
 from hal.backends.ni import NiIO, parse_daq
 from hal.base import HalError, State
@@ -37,7 +37,7 @@ def ni(cfg, held_server):
         made.append(io)
         return io
 
-    yield make, ctl
+    yield make, AfterPostedWrites(ctl, made)
     for io in made:
         io.close()
     assert ctl.stats()["sessions"] == [], "every task cleared on the server"
