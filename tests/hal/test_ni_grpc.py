@@ -233,3 +233,106 @@ def test_a_lone_device_write_sends_exactly_the_given_levels_once(cfg, ni):
     s = ctl.state()
     for name in ("Dev1", "Dev2"):
         assert s["daqs"][name]["ao_v"] == pytest.approx([1.25, 1.25], abs=1e-3)
+
+
+def _rpc_delta(ctl, before: dict) -> dict:
+    after = ctl.stats()["rpc_counts"]
+    return {k: v - before.get(k, 0) for k, v in after.items() if v - before.get(k, 0)}
+
+
+def test_an_unchanged_ao_is_not_rewritten_but_is_after_an_error(cfg, ni):
+    """AO holds its value, so an unchanged magnitude costs no RPC (the AI read of every tick
+    proves the device is there); after any error on a device its next write is unconditional."""
+    make, ctl = ni
+    io = make().configure()
+    io.activate()
+    c = Command()
+    c.duty[:] = 0.3  # constant command: magnitudes, counter duty and directions unchanged
+    io.read()
+    io.write(c)
+    before = ctl.stats()["rpc_counts"]
+    for _ in range(10):
+        io.read()
+        io.write(c)
+    assert _rpc_delta(ctl, before) == {"ReadAnalogF64": 20, "ReadDigitalLines": 20}
+    c.duty[0, 0] = 0.35  # one magnitude changes: only that device's AO is written
+    before = ctl.stats()["rpc_counts"]
+    io.write(c)
+    assert _rpc_delta(ctl, before) == {"WriteAnalogF64": 1}
+    # an error on Dev1's DI read (a failing call, not a removed device): a latched fault; the
+    # fault path writes the safe levels unconditionally, and after a new configure the first
+    # write sends everything again
+    dev = io._io[0]
+    real = dev.di_reader.read_one_sample_one_line
+
+    def broken(*a, **k):
+        raise RuntimeError("injected")
+
+    dev.di_reader.read_one_sample_one_line = broken
+    before = ctl.stats()["rpc_counts"]
+    with pytest.raises(HalError):
+        io.read()
+    dev.di_reader.read_one_sample_one_line = real
+    d = _rpc_delta(ctl, before)
+    assert d.get("WriteAnalogF64") == 2  # both devices' safe magnitudes, though Dev2's were known
+    assert not (ao := np.array(ctl.state()["daqs"]["Dev1"]["ao_v"])).any(), ao
+
+
+def test_a_device_error_makes_its_next_ao_write_unconditional(cfg, ni):
+    make, ctl = ni
+    io = make().configure()
+    io.activate()
+    c = Command()
+    c.duty[:] = 0.3
+    io.write(c)
+    dev = io._io[0]
+    assert dev.ao_valid
+    real = dev.ai_reader.read_one_sample
+
+    def broken(*a, **k):
+        raise RuntimeError("injected")
+
+    dev.ai_reader.read_one_sample = broken
+    with pytest.raises(RuntimeError):
+        dev.read(dev.ai_buf, dev.di_buf)  # a lone device call (no HAL fault path)
+    dev.ai_reader.read_one_sample = real
+    assert not dev.ao_valid and not dev.do_valid
+    before = ctl.stats()["rpc_counts"]
+    dev.write(dev.ao_buf, dev.pwm_buf, dev.do_buf)  # the same values as before the error
+    d = _rpc_delta(ctl, before)
+    assert d.get("WriteAnalogF64") == 1 and d.get("WriteDigitalLines") == 1
+
+
+def test_a_posted_write_failure_is_raised_by_the_next_call_with_its_code(cfg, ni):
+    """write() returns once the writes are issued; a DaqError of one of them is the next
+    read()'s HalError, with its DAQmx code, and the fault path puts the safe levels out."""
+    from nidaqmx.errors import DaqError
+
+    make, ctl = ni
+    io = make().configure()
+    assert io.posted_writes  # the default
+    io.activate()
+    c = Command()
+    c.duty[:] = 0.3
+    io.read()
+    io.write(c)
+    io.wait_posted()  # that write has landed: the failure injected below is the next write's
+    dev = io._io[1]
+    real = dev.ao_writer.write_one_sample
+    code = -200561
+
+    def failing(*a, **k):
+        raise DaqError("injected AO write failure", code)
+
+    dev.ao_writer.write_one_sample = failing
+    c.duty[:] = 0.4  # the AO changes: it is written (and fails)
+    io.write(c)  # posted: does not raise
+    assert io.state is State.ACTIVE
+    io.wait_posted()  # the failing write has run; its failure is kept for the next call
+    assert io.state is State.ACTIVE
+    dev.ao_writer.write_one_sample = real
+    with pytest.raises(HalError) as err:
+        io.read()
+    assert err.value.code == code and io.state is State.ERROR
+    s = ctl.state(after_ticks=2)
+    assert outputs_safe(s, "Dev1") and outputs_safe(s, "Dev2")
