@@ -13,9 +13,17 @@
 Each round sends a different command (slow sinusoids per joint, signs change now and then), so
 the AO and counter writes happen every round and the DO writes when a direction changes.
 "RPCs per round" is counted twice: by the backend (``RigIO.calls``) and by the server (the
-control channel's per-method counts), which must agree. Issue 4's targets: sim median <= 20 us;
-ni median <= 4 ms and p99 <= 6 ms. Wall-clock numbers on a shared machine: compare medians and
-read p99 with the machine's load in mind.
+control channel's per-method counts), which must agree.
+
+Beside the round, the same run times the bare RPC round trip (the control channel's
+``{"op": "ping"}``, one unary call, paced and timed like the rounds, before and after them) and
+reports CPU per round on each side: the client's ``time.process_time`` and the server's
+user + system time from /proc, the latter also split into what the emulator's own 1 kHz thread
+costs with no client at all (measured for 2 s before the rounds) and the rest (the RPCs).
+
+Targets (issue 10 item 4): sim median <= 20 us; ni median <= 2.5 ms and p99 <= 5 ms at 100 Hz
+(``--only ni --rate 100``). Wall-clock numbers on a shared machine: compare medians and read
+p99 with the machine's load in mind; the CPU per round is far less sensitive to it.
 """
 
 from __future__ import annotations
@@ -39,7 +47,7 @@ from coopbeam_rt.configuration import load_config  # noqa: E402
 from coopbeam_rt.rt.realtime import collector_frozen  # noqa: E402
 from hal.frame import Command  # noqa: E402
 
-TARGETS = {"sim": {"median_us": 20.0}, "ni": {"median_us": 4000.0, "p99_us": 6000.0}}
+TARGETS = {"sim": {"median_us": 20.0}, "ni": {"median_us": 2500.0, "p99_us": 5000.0}}
 
 
 def _stats(ns: np.ndarray) -> dict:
@@ -78,6 +86,28 @@ def _rounds(io, n: int, rate_hz: float, warmup: int = 200) -> np.ndarray:
             t0 = clock()
             io.read()
             io.write(c)
+            out[k] = clock() - t0
+            if period:
+                nxt += period
+                delay = nxt - clock()
+                if delay > 0:
+                    time.sleep(delay / 1e9)
+                else:
+                    nxt = clock()
+    return out
+
+
+def _pings(ctl, n: int, rate_hz: float) -> np.ndarray:
+    """The bare RPC round trip: one unary call of the control channel (``ping``), paced and
+    timed as the rounds are."""
+    out = np.empty(n, dtype=np.int64)
+    clock = time.perf_counter_ns
+    period = int(1e9 / rate_hz) if rate_hz > 0 else 0
+    with collector_frozen():
+        nxt = clock()
+        for k in range(n):
+            t0 = clock()
+            ctl.call("ping")
             out[k] = clock() - t0
             if period:
                 nxt += period
@@ -129,21 +159,34 @@ def bench_ni(cfg, args) -> dict:
     p, port = _start_server(args)
     try:
         ctl = ControlClient(f"127.0.0.1:{port}")
-        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}", concurrency=args.concurrency, writes=args.writes)
+        for _ in range(50):
+            ctl.call("ping")
+        # the emulator's own thread (steps the plant every dt) with no client calls
+        idle_s, idle_cpu0 = time.perf_counter(), _proc_cpu_s(p.pid)
+        time.sleep(2.0)
+        idle_cpu_per_s = (_proc_cpu_s(p.pid) - idle_cpu0) / (time.perf_counter() - idle_s)
+        n_ping = max(200, args.rounds // 3)
+        ping_ns = [_pings(ctl, n_ping // 2, args.rate)]
+        kw = {"writes": args.writes} if args.writes else {}
+        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}", concurrency=args.concurrency, **kw)
         t0 = time.perf_counter()
         io.configure()
         t_open = time.perf_counter() - t0
         io.activate()
         n_setup = ctl.stats()["rpc_count"]
         c0 = io.calls
-        cpu_c0, cpu_s0 = time.process_time(), _proc_cpu_s(p.pid)
+        cpu_c0, cpu_s0, wall0 = time.process_time(), _proc_cpu_s(p.pid), time.perf_counter()
         ns = _rounds(io, args.rounds, args.rate)
+        if hasattr(io, "wait_posted"):
+            io.wait_posted()  # the last round's posted writes are part of its cost
         cpu_c, cpu_s = time.process_time() - cpu_c0, _proc_cpu_s(p.pid) - cpu_s0
+        wall = time.perf_counter() - wall0
         stats = ctl.stats()
         total = args.rounds + 200
         per_method = {k: v for k, v in stats["rpc_counts"].items()}
         calls = (io.calls - c0) / (args.rounds + 200)
         io.close()
+        ping_ns.append(_pings(ctl, n_ping - n_ping // 2, args.rate))
         ctl.close()
         rpcs = (stats["rpc_count"] - n_setup - 1) / total  # -1: the stats call itself
     finally:
@@ -153,10 +196,16 @@ def bench_ni(cfg, args) -> dict:
         except subprocess.TimeoutExpired:
             p.kill()
     return {"backend": "ni", "transport": "grpc", "server": args.server, "plant": args.plant, "concurrency": args.concurrency,
-            "writes": args.writes, "rate_hz": args.rate, "pinned": bool(args.pin), **_stats(ns),
+            "writes": io.writes, "rate_hz": args.rate, "pinned": bool(args.pin), **_stats(ns),
             "calls_per_round": calls, "rpcs_per_round_server": rpcs,
-            "configure_s": t_open, "client_cpu_us_per_round": cpu_c / total * 1e6,
-            "server_cpu_us_per_round": cpu_s / total * 1e6, "rpc_counts": per_method}
+            "configure_s": t_open, "client_cpu_us_per_round": cpu_c / args.rounds * 1e6,
+            # the CPU counters cover the timed rounds only, not the warm-up (divided by the
+            # warm-up too, as before, they read ~10 % low)
+            "server_cpu_us_per_round": cpu_s / args.rounds * 1e6,
+            "server_idle_cpu_us_per_s": idle_cpu_per_s * 1e6,
+            "server_rpc_cpu_us_per_round": (cpu_s - idle_cpu_per_s * wall) / args.rounds * 1e6,
+            "bare_rpc": {k: v for k, v in _stats(np.concatenate(ping_ns)).items()},
+            "rpc_counts": per_method}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,8 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--concurrency", choices=("call", "device", "none"), default="call")
     ap.add_argument("--plant", choices=("held", "rig"), default="held",
                     help="the emulator's plant: held joints (default: the I/O path alone) or the full rig")
-    ap.add_argument("--writes", choices=("confirmed", "posted"), default="confirmed",
-                    help="NiIO writes: wait for each result (default) or post them (collected next call)")
+    ap.add_argument("--writes", choices=("confirmed", "posted"), default=None,
+                    help="NiIO writes: wait for each result or post them (collected next call); "
+                         "default: NiIO's default (posted)")
     ap.add_argument("--pin", action="store_true", help="client on CPU 0, server on CPU 1")
     ap.add_argument("--only", choices=("sim", "ni"), default=None)
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "rig.yaml")
@@ -197,7 +247,11 @@ def main(argv: list[str] | None = None) -> int:
         if r["backend"] == "ni":
             extra = (f"  [{r['server']} server ({r['plant']} plant), concurrency {r['concurrency']}, {r['writes']} writes, {r['rate_hz']:g} Hz"
                      f"{', pinned' if r['pinned'] else ''}; server counted {r['rpcs_per_round_server']:.2f} RPCs/round; "
-                     f"CPU/round client {r['client_cpu_us_per_round']:.0f} us, server {r['server_cpu_us_per_round']:.0f} us]")
+                     f"CPU/round client {r['client_cpu_us_per_round']:.0f} us, server "
+                     f"{r['server_cpu_us_per_round']:.0f} us (of which RPCs {r['server_rpc_cpu_us_per_round']:.0f} us; "
+                     f"the emulator thread alone {r['server_idle_cpu_us_per_s'] / 1e3:.0f} ms/s)]\n"
+                     f"       bare RPC (ping), same run: median {r['bare_rpc']['median_us']:8.1f} us  "
+                     f"p99 {r['bare_rpc']['p99_us']:8.1f} us")
         print(f"  {r['backend']:4s} median {r['median_us']:8.1f} us  p99 {r['p99_us']:8.1f} us  "
               f"max {r['max_us']:8.1f} us  calls/round {r['calls_per_round']:.2f}  "
               f"target {'met' if r['meets_target'] else 'MISSED'}{extra}")
