@@ -401,7 +401,26 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
             raise_daq(DAQmxErrors.BUFFER_WITH_ON_DEMAND_SAMP_TIMING, f"Requested samples per channel: {n}\n"
                       "The emulated tasks are on-demand: one sample per channel per call", s.name)
 
+    # The per-tick RPCs (ReadAnalogF64, ReadDigitalLines, WriteAnalogF64, WriteCtrFreqScalar)
+    # do only what their answer depends on: one session lookup, the checks that can fail, the
+    # emulated task's own fast path (sim_rig.daq.usb6211: a started task, the buffer of its last
+    # call), and for the writes a response built once (it is the same every time: serialising
+    # a message does not change it, so the RPC threads can share it).
+    _WRITE_AO_OK = pb.WriteAnalogF64Response(samps_per_chan_written=1)
+    _WRITE_DO_OK = pb.WriteDigitalLinesResponse(samps_per_chan_written=1)
+    _WRITE_CTR_OK = pb.WriteCtrFreqScalarResponse()
+
     def read_analog_f64(self, req: pb.ReadAnalogF64Request) -> pb.ReadAnalogF64Response:
+        s = self.sessions.get(req.task.name)
+        if s is not None and s.task.kind == "ai" and req.num_samps_per_chan in (1, _READ_ALL_AVAILABLE):
+            buf = s.buf
+            if buf.shape[0] == len(s.task._chans) and req.array_size_in_samps >= buf.shape[0]:
+                s.task.read(out=buf)
+                return pb.ReadAnalogF64Response(read_array=buf.tolist(), samps_per_chan_read=1)
+        return self._read_analog_f64(req)
+
+    def _read_analog_f64(self, req: pb.ReadAnalogF64Request) -> pb.ReadAnalogF64Response:
+        """The general path (and every error's): the first call of a task, a bad request."""
         s = self._get(req.task)
         if s.task.kind != "ai":
             raise_daq(E.INVALID_PHYS_CHAN_TYPE, "ReadAnalogF64 needs an analog input task", s.name)
@@ -422,6 +441,16 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.ReadAnalogScalarF64Response(status=0, value=float(s.task.read()[0]))
 
     def read_digital_lines(self, req: pb.ReadDigitalLinesRequest) -> pb.ReadDigitalLinesResponse:
+        s = self.sessions.get(req.task.name)
+        if s is not None and s.task.kind == "di" and req.num_samps_per_chan in (1, _READ_ALL_AVAILABLE):
+            buf = s.buf_bool
+            if buf.shape[0] == len(s.task._chans) and req.array_size_in_bytes >= buf.shape[0]:
+                s.task.read(out=buf)
+                return pb.ReadDigitalLinesResponse(read_array=buf.tobytes(), samps_per_chan_read=1,
+                                                   num_bytes_per_samp=1)
+        return self._read_digital_lines(req)
+
+    def _read_digital_lines(self, req: pb.ReadDigitalLinesRequest) -> pb.ReadDigitalLinesResponse:
         s = self._get(req.task)
         if s.task.kind != "di":
             raise_daq(E.INVALID_PHYS_CHAN_TYPE, "ReadDigitalLines needs a digital input task", s.name)
@@ -443,8 +472,8 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
         if req.num_samps_per_chan != 1:
             raise_daq(DAQmxErrors.BUFFER_WITH_ON_DEMAND_SAMP_TIMING, "The emulated AO tasks are on-demand: "
                       "one sample per channel per write", s.name)
-        s.task.write(list(req.write_array))
-        return pb.WriteAnalogF64Response(status=0, samps_per_chan_written=1)
+        s.task.write(list(req.write_array))  # (a numpy vector for the task's fast path: slower here)
+        return self._WRITE_AO_OK
 
     def write_analog_scalar_f64(self, req: pb.WriteAnalogScalarF64Request) -> pb.WriteAnalogScalarF64Response:
         s = self._get(req.task)
@@ -461,12 +490,12 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
             raise_daq(DAQmxErrors.BUFFER_WITH_ON_DEMAND_SAMP_TIMING, "The emulated DO tasks are on-demand: "
                       "one sample per channel per write", s.name)
         s.task.write([b != 0 for b in req.write_array])
-        return pb.WriteDigitalLinesResponse(status=0, samps_per_chan_written=1)
+        return self._WRITE_DO_OK
 
     def write_ctr_freq_scalar(self, req: pb.WriteCtrFreqScalarRequest) -> pb.WriteCtrFreqScalarResponse:
         s = self._get(req.task)
         s.task.write_ctr_freq(req.frequency, req.duty_cycle, auto_start=req.auto_start)
-        return pb.WriteCtrFreqScalarResponse(status=0)
+        return self._WRITE_CTR_OK
 
     def write_ctr_freq(self, req: pb.WriteCtrFreqRequest) -> pb.WriteCtrFreqResponse:
         s = self._get(req.task)
