@@ -258,6 +258,7 @@ def test_stop_clears_the_tasks_and_puts_every_output_at_its_stopped_level(cfg, t
         cmd = Command()
         cmd.duty[:] = 0.6
         io.write(cmd)
+        io.wait_posted()  # posted writes (the default): landed before the truth is read
         srv.emulator.wait_ticks(2)
         assert np.all(srv.harness.motor_voltage_v > 1.0)
         io._channel = None  # the client vanishes without cleaning up
@@ -283,6 +284,7 @@ def test_the_aio_flavour_serves_the_backend_too(cfg):
         cmd = Command()
         cmd.duty[0, 0] = 0.5
         io.write(cmd)
+        io.wait_posted()  # posted writes (the default): landed before the truth is read
         srv.emulator.wait_ticks(2)
         assert srv.harness.motor_voltage_v[0, 0] > 0
         with ControlClient(f"127.0.0.1:{port}") as ctl:
@@ -313,6 +315,7 @@ def test_the_cli_serves_the_rig_plant_and_stops_cleanly_on_a_signal(cfg, emulato
         cmd = Command()
         cmd.duty[:] = 0.4
         io.write(cmd)
+        io.wait_posted()  # posted writes (the default): landed before the truth is read
         assert np.all(np.abs(ctl.state(after_ticks=2)["motor_voltage_v"]) > 1.0)
         io._channel = None  # leave it driving: the server must stop the outputs itself
     code, out, err = stop_cli(p, sig)
