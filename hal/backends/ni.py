@@ -23,9 +23,11 @@ Per device, created once at configure (the sim backend mirrors them on the emula
   ``CounterWriter.write_one_sample_pulse_frequency`` with auto-start (updates the duty of a
   running task; starts a stopped one).
 
-Per tick: one read per input kind, one write per output kind; the DO lines and the counters are
-written only when their value changes (they hold their state, and every tick's AI read still
-proves the device is there); after any error on a device its next write is unconditional.
+Per tick: one read per input kind, one write per output kind; the AO channels, the DO lines and
+the counters are written only when their value changes (a DAQmx output holds its last value,
+and every tick's AI read proves the device is still there: a device without an AI task writes
+its AO every tick); after any error on a device (a failed call of its own, or a latched HAL
+fault) its next write is unconditional, whatever it believed the outputs held.
 
 The two devices (and the calls of each) run concurrently on a small pool of threads, through
 the base class's concurrency hook (``RigIO._device_round``): every call of a read (write)
@@ -35,11 +37,16 @@ phase is launched at once, then the results are collected device by device
 ``read()``/``write()`` is a lone call of that device alone (the safe-outputs command's
 per-device path).
 
-``writes="confirmed"`` (default): ``write()`` returns when every write has been answered.
-``writes="posted"``: ``write()`` returns once the writes are issued (as LinuxCNC's hm2_eth posts
-its writes); they complete while the loop computes and sleeps, and a failure is raised by the
-next ``read()``/``write()`` (one period later at most). ``safe()``, ``close()`` and every fault
-path are always confirmed.
+``writes="posted"`` (default): ``write()`` returns once the writes are issued (as LinuxCNC's
+hm2_eth posts its writes); they complete while the loop sleeps, and a failure is raised by the
+next ``read()``/``write()`` (one period later at most), as a HalError with its DAQmx code after
+the safe levels went out. The next round waits for them first (a read never overtakes the
+previous tick's writes). ``safe()``, ``close()``, ``configure()``, a device's own
+``write()`` and every fault path are always confirmed. Over gRPC this halves what the loop
+waits for (the read phase only); on the local driver a write is ~tens of us either way.
+``writes="confirmed"``: ``write()`` returns when every write has been answered.
+``wait_posted()`` waits for the posted writes without raising (for whoever looks at the
+outputs from elsewhere right after a write: tests, tools).
 
 DaqErrors keep their code (``error_code``) and the base class turns them into a HalError after
 writing the safe levels to whichever device still answers. Over gRPC every call has a deadline
@@ -589,9 +596,9 @@ class NiIO(RigIO):
     ``daq``: None / ``"local"`` (the NI-DAQmx library here) or ``"grpc://HOST:PORT"`` (insecure
     gRPC to an NI gRPC Device Server or ``coopbeam-rt emulator serve``).
     ``concurrency``: ``"call"`` (every call of a read or write phase on its own thread),
-    ``"device"`` (one thread per device) or ``"none"``. ``writes``: ``"confirmed"`` or
-    ``"posted"`` (module docstring). ``write_on_change``: skip a DO or counter write whose value
-    the output already holds. ``rpc_timeout_s``: gRPC deadline per call (None: none).
+    ``"device"`` (one thread per device) or ``"none"`` (which also makes every write confirmed).
+    ``writes``: ``"posted"`` (default) or ``"confirmed"`` (module docstring).
+    ``write_on_change``: skip an AO, DO or counter write whose value the output already holds. ``rpc_timeout_s``: gRPC deadline per call (None: none).
     ``io_timeout_s``: the DAQmx read/write timeout. ``task_prefix``: task (and gRPC session)
     names are ``{prefix}_{device}_{kind}``. ``reclaim_sessions``: clear a task of the same name
     left on the server by an earlier run instead of failing.
