@@ -2,7 +2,7 @@
 
     python benchmarks/bench_hal_io.py [--json] [--rounds N] [--rate HZ] [--server sync|aio]
                                       [--concurrency call|device|none] [--writes confirmed|posted]
-                                      [--pin] [--only sim|ni]
+                                      [--command varying|constant] [--pin] [--only sim|ni]
 
 - ``sim``: SimIO in-process on a Harness (the emulated USB-6211 tasks), back to back.
 - ``ni``: NiIO with ``daq=grpc://127.0.0.1:PORT`` through the unmodified nidaqmx package
@@ -56,8 +56,12 @@ def _stats(ns: np.ndarray) -> dict:
             "p999_us": float(np.percentile(us, 99.9)), "max_us": float(us.max()), "n": int(us.size)}
 
 
+#: ``--command constant``: the command stops changing (a held pose): k is frozen at 0
+_CONSTANT = False
+
+
 def _command(k: int, c: Command) -> None:
-    t = k * 0.004
+    t = 0.0 if _CONSTANT else k * 0.004
     c.duty[:] = 0.6 * np.sin(0.7 * t + np.arange(6).reshape(2, 3))
 
 
@@ -196,7 +200,7 @@ def bench_ni(cfg, args) -> dict:
         except subprocess.TimeoutExpired:
             p.kill()
     return {"backend": "ni", "transport": "grpc", "server": args.server, "plant": args.plant, "concurrency": args.concurrency,
-            "writes": io.writes, "rate_hz": args.rate, "pinned": bool(args.pin), **_stats(ns),
+            "writes": io.writes, "command": args.command, "rate_hz": args.rate, "pinned": bool(args.pin), **_stats(ns),
             "calls_per_round": calls, "rpcs_per_round_server": rpcs,
             "configure_s": t_open, "client_cpu_us_per_round": cpu_c / args.rounds * 1e6,
             # the CPU counters cover the timed rounds only, not the warm-up (divided by the
@@ -220,10 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--writes", choices=("confirmed", "posted"), default=None,
                     help="NiIO writes: wait for each result or post them (collected next call); "
                          "default: NiIO's default (posted)")
+    ap.add_argument("--command", choices=("varying", "constant"), default="varying",
+                    help="a new command every round (default: every output written every round) or "
+                         "one constant command (what is unchanged is not rewritten: the reads only)")
     ap.add_argument("--pin", action="store_true", help="client on CPU 0, server on CPU 1")
     ap.add_argument("--only", choices=("sim", "ni"), default=None)
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "rig.yaml")
     args = ap.parse_args(argv)
+    global _CONSTANT
+    _CONSTANT = args.command == "constant"
     cfg = load_config(args.config)
     load0 = os.getloadavg()[0]
     results = []
