@@ -544,7 +544,9 @@ class Daemon:
         perf = time.perf_counter
         n_max = int(round((duration + o.ramp_s) / dt)) + 10  # the ramp ends on its own tick
         metrics = self.metrics
-        io_stall_s = o.io_stall_s
+        # the stall check is about stale data on a wall clock; in lockstep the rig waits for the
+        # loop (virtual time), so a host that pauses the process makes nothing stale
+        io_stall_s = o.io_stall_s if isinstance(clock, WallClock) else math.inf
         next_report = o.report_s if o.report_s > 0 else math.inf
         for _ in range(n_max):
             t = clock.t

@@ -270,6 +270,21 @@ def test_an_io_stall_stops_the_rig_with_its_reason(tmp_path):
     assert_summary_on_disk(d, s, "FAULT", "I/O stall")
 
 
+def test_a_host_pause_in_lockstep_is_not_an_io_stall(tmp_path):
+    """In lockstep the emulated rig waits for the loop (virtual time): a read that takes 40 ms
+    of host time (a loaded machine) leaves nothing stale, so the run goes on to STOPPED; the same
+    pause on the wall clock is the FAULT above."""
+    d = daemon(tmp_path, duration=0.3, approach_s=0.1, io_stall_s=0.03)
+
+    def pauses_once(k, frame):
+        if k == 58:
+            time.sleep(0.04)
+
+    HalSpy(d, on_read=pauses_once)
+    s = d.run()
+    assert s["final_state"] == "STOPPED", s["faults"]
+
+
 # --- the real CLI: summary.json on disk ------------------------------------------------------
 
 @pytest.mark.parametrize("fault, state, reason", [
