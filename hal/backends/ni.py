@@ -23,9 +23,11 @@ Per device, created once at configure (the sim backend mirrors them on the emula
   ``CounterWriter.write_one_sample_pulse_frequency`` with auto-start (updates the duty of a
   running task; starts a stopped one).
 
-Per tick: one read per input kind, one write per output kind; the DO lines and the counters are
-written only when their value changes (they hold their state, and every tick's AI read still
-proves the device is there); after any error on a device its next write is unconditional.
+Per tick: one read per input kind, one write per output kind; the AO channels, the DO lines and
+the counters are written only when their value changes (a DAQmx output holds its last value,
+and every tick's AI read proves the device is still there: a device without an AI task writes
+its AO every tick); after any error on a device (a failed call of its own, or a latched HAL
+fault) its next write is unconditional, whatever it believed the outputs held.
 
 The two devices (and the calls of each) run concurrently on a small pool of threads, through
 the base class's concurrency hook (``RigIO._device_round``): every call of a read (write)
@@ -35,11 +37,16 @@ phase is launched at once, then the results are collected device by device
 ``read()``/``write()`` is a lone call of that device alone (the safe-outputs command's
 per-device path).
 
-``writes="confirmed"`` (default): ``write()`` returns when every write has been answered.
-``writes="posted"``: ``write()`` returns once the writes are issued (as LinuxCNC's hm2_eth posts
-its writes); they complete while the loop computes and sleeps, and a failure is raised by the
-next ``read()``/``write()`` (one period later at most). ``safe()``, ``close()`` and every fault
-path are always confirmed.
+``writes="posted"`` (default): ``write()`` returns once the writes are issued (as LinuxCNC's
+hm2_eth posts its writes); they complete while the loop sleeps, and a failure is raised by the
+next ``read()``/``write()`` (one period later at most), as a HalError with its DAQmx code after
+the safe levels went out. The next round waits for them first (a read never overtakes the
+previous tick's writes). ``safe()``, ``close()``, ``configure()``, a device's own
+``write()`` and every fault path are always confirmed. Over gRPC this halves what the loop
+waits for (the read phase only); on the local driver a write is ~tens of us either way.
+``writes="confirmed"``: ``write()`` returns when every write has been answered.
+``wait_posted()`` waits for the posted writes without raising (for whoever looks at the
+outputs from elsewhere right after a write: tests, tools).
 
 DaqErrors keep their code (``error_code``) and the base class turns them into a HalError after
 writing the safe levels to whichever device still answers. Over gRPC every call has a deadline
@@ -152,16 +159,20 @@ def deadline_channel(channel: Any, timeout_s: float) -> Any:
 
 class _Job:
     """One call of a round: ``fn()`` (returns the number of driver calls it made) on a worker;
-    ``exc`` is its exception, ``done`` is set when it has finished."""
+    ``exc`` is its exception; ``wait()`` returns when it has finished.
 
-    __slots__ = ("fn", "exc", "n", "done")
+    "Finished" is a bare lock (held while the job is armed, released when it has run) rather
+    than a ``threading.Event``: an Event is a Condition in Python (a lock allocated and several
+    Python frames per wait and per set), and a round waits for up to 10 of these; the lock is
+    one C call on each side."""
+
+    __slots__ = ("fn", "exc", "n", "_busy")
 
     def __init__(self, fn: Callable[[], int]) -> None:
         self.fn = fn
         self.exc: Optional[BaseException] = None
         self.n = 0
-        self.done = threading.Event()
-        self.done.set()
+        self._busy = threading.Lock()  # held = armed, not yet run
 
     def run(self) -> None:
         try:
@@ -170,13 +181,17 @@ class _Job:
             self.exc = exc
             self.n = 1
         finally:
-            self.done.set()
+            self._busy.release()
 
     def arm(self) -> "_Job":
         self.exc = None
         self.n = 0
-        self.done.clear()
+        self._busy.acquire()
         return self
+
+    def wait(self) -> None:
+        self._busy.acquire()
+        self._busy.release()
 
 
 class _Pool:
@@ -228,6 +243,7 @@ class _Chain:
         n = 0
         for j in self.jobs:
             j.arm().run()
+            j.wait()
             n += j.n
             first = first or j.exc
         if first is not None:
@@ -339,6 +355,8 @@ class _NiDevice(DeviceIO):
         self.sent_do = np.zeros(self.do_buf.shape, dtype=bool)
         self.do_last: list[bool] = []  # the levels the lines hold (when do_valid)
         self.do_valid = False  # do_last is what the lines hold
+        self.ao_last: list[float] = []  # the volts the AO channels hold (when ao_valid)
+        self.ao_valid = False  # ao_last is what the channels hold
         self.ai = self.di = self.ao = self.do = None
         self.ai_reader = self.di_reader = self.ao_writer = self.do_writer = None
         self.pwm_freq: list[float] = []
@@ -403,7 +421,9 @@ class _NiDevice(DeviceIO):
         # that a round hands only real calls to the pool's threads
         writes: list[tuple[Callable[[], int], Optional[Callable[[], bool]]]] = []
         if self.ao_writer is not None:
-            writes.append((self._write_ao, None))
+            # an unchanged AO is skipped only where this device's AI read (every tick) proves
+            # the device is still there: a device without one writes its AO every tick
+            writes.append((self._write_ao, self._ao_needed if self.ai_reader is not None else None))
         if self.do_writer is not None:
             writes.append((self._write_do, self._do_needed))
         writes.extend(((lambda k=k: self._write_co(k)), (lambda k=k: self._co_needed(k))) for k in range(len(self.co)))
@@ -426,8 +446,19 @@ class _NiDevice(DeviceIO):
         self.di_reader.read_one_sample_one_line(self.di_buf, self.timeout)
         return 1
 
+    def _ao_needed(self) -> bool:
+        """The AO channels must be written: a value changed, or what they hold is unknown (an
+        error on this device since the last confirmed write, or never written). A DAQmx AO
+        channel holds its last value, so rewriting an unchanged one only costs an RPC."""
+        return not (self.ao_valid and self.backend.write_on_change and self.sent_ao.tolist() == self.ao_last)
+
     def _write_ao(self) -> int:
+        if self.ai_reader is not None and not self._ao_needed():
+            return 0
+        self.ao_valid = False
         self.ao_writer.write_one_sample(self.sent_ao, self.timeout)
+        self.ao_last = self.sent_ao.tolist()
+        self.ao_valid = True
         return 1
 
     def _do_needed(self) -> bool:
@@ -483,12 +514,14 @@ class _NiDevice(DeviceIO):
         """Wait for this device's launched calls; count them; return the first exception."""
         first = None
         for j in self.pending:
-            j.done.wait()
+            j.wait()
             self.calls += j.n
             first = first or j.exc
         self.pending = []
         self.phase = None
         self.posted = False
+        if first is not None:
+            self.invalidate()  # after any error on this device its next writes are unconditional
         return first
 
     def settle(self) -> None:
@@ -535,6 +568,7 @@ class _NiDevice(DeviceIO):
     def invalidate(self) -> None:
         """Forget what the outputs hold: the next write sends everything (after an error)."""
         self.do_valid = False
+        self.ao_valid = False
         self.co_running = [None] * len(self.co)
 
     def close(self) -> None:
@@ -562,9 +596,9 @@ class NiIO(RigIO):
     ``daq``: None / ``"local"`` (the NI-DAQmx library here) or ``"grpc://HOST:PORT"`` (insecure
     gRPC to an NI gRPC Device Server or ``coopbeam-rt emulator serve``).
     ``concurrency``: ``"call"`` (every call of a read or write phase on its own thread),
-    ``"device"`` (one thread per device) or ``"none"``. ``writes``: ``"confirmed"`` or
-    ``"posted"`` (module docstring). ``write_on_change``: skip a DO or counter write whose value
-    the output already holds. ``rpc_timeout_s``: gRPC deadline per call (None: none).
+    ``"device"`` (one thread per device) or ``"none"`` (which also makes every write confirmed).
+    ``writes``: ``"posted"`` (default) or ``"confirmed"`` (module docstring).
+    ``write_on_change``: skip an AO, DO or counter write whose value the output already holds. ``rpc_timeout_s``: gRPC deadline per call (None: none).
     ``io_timeout_s``: the DAQmx read/write timeout. ``task_prefix``: task (and gRPC session)
     names are ``{prefix}_{device}_{kind}``. ``reclaim_sessions``: clear a task of the same name
     left on the server by an earlier run instead of failing.
@@ -578,7 +612,7 @@ class NiIO(RigIO):
         daq: Optional[str] = None,
         *,
         concurrency: str = "call",
-        writes: str = "confirmed",
+        writes: str = "posted",
         write_on_change: bool = True,
         rpc_timeout_s: Optional[float] = 1.0,
         io_timeout_s: float = 1.0,
@@ -660,6 +694,12 @@ class NiIO(RigIO):
             if exc is not None and failed is None:
                 failed = (i, exc)
         return failed
+
+    def wait_posted(self) -> None:
+        """Wait until every posted write has been answered. A failure is not raised here: it
+        stays the next ``read()``/``write()``'s, as without this call. For tests and tools that
+        look at the outputs from elsewhere right after a ``write()`` (the emulator's truth)."""
+        self._round.drain()
 
     def safe(self) -> None:
         """The safe levels, always confirmed (never posted): when this returns they are out."""
