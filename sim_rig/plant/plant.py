@@ -20,6 +20,8 @@ Time stepping (one substep per millisecond by default): a linearly implicit midp
 Configuration-dependent terms (M, Coriolis, gravity, A = dq/dX) are evaluated once per substep
 at a predicted midpoint; the stiff parts are implicit: the gear contacts by a discrete gradient
 (exact energy balance of the contact), back-EMF, friction and damping at the midpoint velocity,
+the gearbox's dry friction as a set-valued law of the midpoint speed (stuck: psi' = 0 and the
+friction holds whatever torque it must up to the breakaway; slipping: Coulomb against the motion),
 and the beam modes by a time-warped midpoint rule that is the exact rotation of each mode when
 the frame does not move. Motors and modes are condensed out, leaving a 3x3 solve for X'.
 """
@@ -63,7 +65,9 @@ class PlantState:
     motor_rates: tuple[float, ...]
     joint_angles: tuple[float, ...]  # q(X) on the continuous branch, 6
     acceleration: tuple[float, float, float]  # last step's mean X'' (the midpoint predictor's)
-    # solver warm start per motor: (current regime, Coulomb regime, contact clipped); () = derive
+    # solver warm start per motor: (current regime, friction regime, contact clipped); () = derive.
+    # Friction regime: +1 / -1 slipping forwards / backwards (Coulomb + viscous), 0 stuck (the
+    # gearbox output at rest, static friction holding it up to the breakaway torque).
     regimes: tuple = ()
 
 
@@ -106,7 +110,7 @@ class Plant:
         omega_max * h <= 2.5 (the time-warped mode update needs omega h < pi).
     lock_frame : hold X fixed (a clamped test fixture: beam clamped in a fixed frame, arms
         held); the motors then push against fixed joints.
-    max_iterations : cap on the regime passes per substep (current limit, Coulomb zone, gear
+    max_iterations : cap on the regime passes per substep (current limit, stick/slip, gear
         contact); a substep that hits it keeps its last linear solution and is counted in
         ``unconverged_substeps``.
     """
@@ -151,18 +155,18 @@ class Plant:
         gb = self.gears
         self._mconst = []
         for j in range(6):
-            tc, ws = mb.tc[j], mb.ws[j]
-            if not tc > 0.0:
-                tc, ws = 0.0, math.inf
+            tc, ts = mb.tc[j], mb.ts[j]
+            sticks = ts > 0.0 or tc > 0.0  # without any dry friction there is no stick regime
             kn, r, imax = mb.kn[j], mb.r[j], mb.imax[j]
             kr = mb.ken[j] / r
             g = gb.g[j]
-            # (e at +limit, e at -limit, d (viscous), -, Coulomb speed, Coulomb torque, stick
-            #  slope, 1/R, i_max, k_e N/R, k_t N, linear d, region threshold, k, c, spring, 2 J_r)
-            self._mconst.append((kn * imax, -kn * imax, mb.bv[j], 0.0, ws, tc, tc / ws, 1.0 / r, imax,
+            # (e at +limit, e at -limit, d (viscous), breakaway torque, has a stick regime,
+            #  Coulomb torque, -, 1/R, i_max, k_e N/R, k_t N, linear d, region threshold, k, c,
+            #  spring, 2 J_r)
+            self._mconst.append((kn * imax, -kn * imax, mb.bv[j], ts, sticks, tc, 0.0, 1.0 / r, imax,
                                  kr, kn, mb.bv[j] + kn * kr, g if g > 0.0 else math.inf,
                                  gb.k[j], gb.c[j], g == 0.0, 2.0 * mb.jr[j]))
-        self._thr = [(m[4], m[12]) for m in self._mconst]
+        self._thr = [(m[3], m[4], m[12]) for m in self._mconst]
         self.rng = np.random.default_rng(0)
         self._state_set = False
 
@@ -238,11 +242,13 @@ class Plant:
         self._state_set = True
 
     def _initial_regimes(self) -> list[list]:
+        """A motor at rest starts stuck, a moving one slipping in its direction of motion (a
+        frictionless motor keeps regime 0, which then means "no dry friction")."""
         out = []
         for j in range(6):
-            ws = self._mconst[j][4]
             w = self._om_m[j]
-            out.append([0, 1 if w > ws else (-1 if w < -ws else 0), False])
+            fr = 0 if not self._mconst[j][4] else (1 if w > 0.0 else (-1 if w < 0.0 else 0))
+            out.append([0, fr, False])
         return out
 
     def _initial_joint_angles(self, x: list[float]) -> list[float]:
@@ -439,8 +445,8 @@ class Plant:
             mv2 = 2.0 * (e02 * vx0 + e12 * vy0 + e22 * vt0) - h * g2
 
         # --- motors and gears ------------------------------------------------------------------
-        # Each motor's law is piecewise linear: current (limit +, linear, limit -), Coulomb
-        # (slip -, stick zone, slip +), gear (contact -, gap, contact +, or crossing between
+        # Each motor's law is piecewise linear: current (limit +, linear, limit -), dry friction
+        # (slip -, stuck, slip +; stuck fixes the midpoint speed wbar = 0), gear (contact -, gap, contact +, or crossing between
         # them in this step) and a compressive-only clip. The regimes are guessed (warm start:
         # the previous step's), the condensed linear system solved, and any regime the
         # solution contradicts is moved one piece towards it (neighbour stepping converges
@@ -481,12 +487,14 @@ class Plant:
         side = [0] * 6
         unclip = [None] * 6
         wbar = [0.0] * 6
+        hold = [0.0] * 6  # stuck motors: the friction torque holding them, less its sig u part
+        ih = 1.0 / h
         maxit = self.max_iterations
         for it in range(maxit + 2):
             if need:
                 for j in range(6):
                     cr, fr, cl = mreg[j]
-                    ep, en, bv, _, ws, tc, tcw, _, _, _, _, _, g_, kgj, cgj, spr, j2 = mconst[j]
+                    ep, en, bv, _, sticks, tc, _, _, _, _, _, _, g_, kgj, cgj, spr, j2 = mconst[j]
                     # motor: tau_em + tau_fr = e - d w
                     if cr < 0:
                         e, d = ep, bv
@@ -498,8 +506,6 @@ class Plant:
                         e -= tc
                     elif fr < 0:
                         e += tc
-                    else:
-                        d += tcw
                     # gear: discrete gradient (exact and linear within one region)
                     rs, r_0 = greg[j], reg0[j]
                     if rs == r_0:
@@ -519,6 +525,15 @@ class Plant:
                         # flanks separating faster than the damping allows: no tension
                         unclip[j] = (t, sj)
                         t = sj = 0.0
+                    if fr == 0 and sticks:
+                        # stuck: wbar = 0; from j2 (wbar - w0) = h (e - d wbar + f - tau_gear),
+                        # tau_gear = t + sj (wbar - u), the friction that holds it is
+                        # f = t - e - j2 w0 / h - sj u (checked against the breakaway below)
+                        alpha[j] = beta[j] = 0.0
+                        cc[j] = t
+                        sig[j] = sj
+                        hold[j] = t - e - j2 * om0[j] * ih
+                        continue
                     iD = 1.0 / (j2 + h * (d + sj))
                     al = (j2 * om0[j] + h * (e - t)) * iD
                     be = h * sj * iD
@@ -589,15 +604,27 @@ class Plant:
                 # is the solution in the regimes assumed for it? (all checks, all updates)
                 mj = mreg[j]
                 wlo, whi, _, _ = drv[j]
-                ws, g_ = thr[j]
+                ts, sticks, g_ = thr[j]
                 crs = -1 if wb < wlo else (1 if wb > whi else 0)
                 if crs != mj[0]:
                     mj[0] += 1 if crs > mj[0] else -1
                     need = True
-                frs = 1 if wb > ws else (-1 if wb < -ws else 0)
-                if frs != mj[1]:
-                    mj[1] += 1 if frs > mj[1] else -1
-                    need = True
+                if sticks:
+                    # stick/slip (the warm start decides between the overlapping solutions of
+                    # Coulomb < |holding torque| <= breakaway: a stuck motor stays stuck, a
+                    # slipping one keeps slipping until its speed would pass through zero)
+                    fr = mj[1]
+                    if fr == 0:
+                        f = hold[j] - sig[j] * u
+                        if f > ts:  # the rest pushes backwards beyond the breakaway
+                            mj[1] = -1
+                            need = True
+                        elif f < -ts:
+                            mj[1] = 1
+                            need = True
+                    elif (wb < 0.0) if fr > 0 else (wb > 0.0):
+                        mj[1] = 0  # the speed would pass through zero: try stuck
+                        need = True
                 grs = 1 if dj > g_ else (-1 if dj < -g_ else 0)
                 rs = greg[j]
                 if grs != rs:
@@ -652,7 +679,9 @@ class Plant:
             a1.append(a0[n] + 0.5 * ht[n] * (w0[n] + wn))
         self._a, self._w = a1, w1
         self._psi = [p_ + h * w_ for p_, w_ in zip(psi0, wbar)]
-        self._om_m = [2.0 * w_ - o_ for w_, o_ in zip(wbar, om0)]
+        # a stuck rotor ends at rest (its momentum at the stop goes into the friction impulse)
+        self._om_m = [0.0 if r_[1] == 0 and t_[1] else 2.0 * w_ - o_
+                      for w_, o_, r_, t_ in zip(wbar, om0, mreg, thr)]
         self._tau_g = [c_ - s_ * u_ for c_, s_, u_ in zip(cc, sig, ub)]
         self._wbar = wbar
         if not lock:

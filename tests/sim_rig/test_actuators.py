@@ -50,8 +50,11 @@ def test_measured_reversal_dead_band_equals_the_configured_backlash(rig):
     """Drive every motor slowly back and forth (a P loop on the motor angle, reference a
     triangle of +-2 dead bands at 0.02 rad/s) against its held joint and measure the motor
     travel between losing torque on one flank and gaining it on the other. Measured within
-    0.1 % of the configured play (joint 2 of manipulator 2: 2 deg, the others 0.5 deg)."""
-    plant = Plant(rig, lock_frame=True)
+    0.1 % of the configured play (joint 2 of manipulator 2: 2 deg, the others 0.5 deg).
+    The gear trains' dry friction is removed: it is not what this measures, and with it the slow
+    P loop turns into stick-slip hops that sample the flanks coarsely."""
+    motors = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0))
+    plant = Plant(rig, motors, lock_frame=True)
     plant.reset(START)
     band = np.array(plant.backlash.dead_band)
     psi0 = plant.motor_angles().ravel().copy()
@@ -79,10 +82,13 @@ def test_measured_reversal_dead_band_equals_the_configured_backlash(rig):
 
 def test_free_motor_reaches_the_torque_speed_law(rig):
     """No contact: J_r w' = N k_t (V - k_e N w)/R - tau_c sgn w - b w settles at the speed the
-    law gives, with the current (V - k_e N w)/R."""
+    law gives, with the current (V - k_e N w)/R (every stall torque N k_t V / R here above the
+    joint's breakaway, the lowest 5 V -> 6.95 N m against 5.5 N m)."""
     plant = Plant(rig, backlash=FREE, lock_frame=True)
     plant.reset(START)
-    volts = np.array([3.0, -6.0, 12.0, 1.0, -12.0, 7.5])
+    volts = np.array([5.0, -6.0, 12.0, 5.0, -12.0, 7.5])
+    for j, m in enumerate(plant.motor_params):
+        assert m.voltage_for_torque(m.static_friction) < abs(volts[j])
     for _ in range(500):
         plant.step(DT, volts)
     w = plant.motor_velocities().ravel()
@@ -97,8 +103,10 @@ def test_free_motor_reaches_the_torque_speed_law(rig):
 
 @pytest.mark.parametrize("resistance, limited", [(2.0, False), (0.5, True)])
 def test_stall_torque_and_the_driver_current_limit(rig, resistance, limited):
-    """Motor pushing a held joint at standstill: the gear transmits N k_t i with
-    i = V/R, or the driver's current limit (10 A) when V/R exceeds it."""
+    """Motor pushing a held joint at standstill: the current is i = V/R, or the driver's current
+    limit (10 A) when V/R exceeds it; the gear transmits N k_t i less what the gear train's
+    friction holds at rest, which depends on how the rotor came to rest on the flank (a
+    bounce, or creeping in against its running friction) but never exceeds the breakaway."""
     motors = motors_from_armature(rig.arms, MotorParams(resistance=resistance))
     plant = Plant(rig, motors, lock_frame=True)
     plant.reset(START)
@@ -109,15 +117,20 @@ def test_stall_torque_and_the_driver_current_limit(rig, resistance, limited):
     if limited:
         assert i > m.current_limit
         i = m.current_limit
-    assert np.allclose(plant.gear_torques(), m.gear_ratio * m.torque_constant * i, rtol=1e-6)
     assert np.allclose(plant.motor_currents(), i, rtol=1e-6)
+    tau = plant.gear_torques().ravel()
+    assert np.abs(plant.motor_velocities()).max() < 1e-9  # at rest
+    for j, mj in enumerate(motors):
+        tau_em = mj.gear_ratio * mj.torque_constant * i
+        assert abs(tau[j] - tau_em) <= mj.static_friction + 1e-9, (j, tau[j])
+        assert tau[j] > 0.5 * tau_em
 
 
 def test_zero_supply_brakes_through_the_back_emf_and_never_drives(rig):
     """E-stop relay: supply 0 V with the driver's outputs still low-impedance. Whatever the
     command, the only electromagnetic torque is the back-EMF brake -k_t k_e N^2 w / R: it opposes
     the motion at every step, the rotor slows down without reversing, and at rest stays at rest."""
-    motors = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, viscous_friction=0.0))
+    motors = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.0))
     plant = Plant(rig, motors, FREE, lock_frame=True)
     plant.reset(START)
     for _ in range(300):  # spin up
@@ -146,7 +159,7 @@ def test_zero_supply_with_floating_outputs_leaves_only_friction(rig):
     """Coasting (driver outputs open): no current at all; a spinning rotor decelerates at the
     Coulomb plus viscous rate only, and with friction removed it keeps its speed."""
     for friction in (True, False):
-        base = MotorParams() if friction else MotorParams(coulomb_friction=0.0, viscous_friction=0.0)
+        base = MotorParams() if friction else MotorParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.0)
         motors = motors_from_armature(rig.arms, base)
         plant = Plant(rig, motors, FREE, lock_frame=True)
         plant.reset(START)
@@ -163,29 +176,60 @@ def test_zero_supply_with_floating_outputs_leaves_only_friction(rig):
             assert (w0[j] - w1[j]) / DT == pytest.approx(decel, rel=1e-9, abs=1e-9)
 
 
-def test_coulomb_friction_holds_a_motor_below_breakaway(rig):
-    """A torque below the Coulomb level does not turn the motor (it creeps below the
-    regularisation speed); above it, it runs."""
+def test_stiction_holds_a_motor_below_breakaway_and_it_runs_above(rig):
+    """Free rotors (no contact), a constant motor torque at standstill: 0.9 x breakaway does
+    not turn them at all (exactly zero speed, no creep), 1.1 x breakaway starts them and they
+    settle at the speed where the torque-speed law meets the (lower) Coulomb friction."""
     plant = Plant(rig, backlash=FREE, lock_frame=True)
     plant.reset(START)
-    m = plant.motor_params[0]
-    v_hold = m.voltage_for_torque(0.8 * m.coulomb_friction)
-    v_run = m.voltage_for_torque(1.5 * m.coulomb_friction)
-    plant.step(DT, [v_hold] * 3 + [v_run] * 3)
-    for _ in range(499):
-        plant.step(DT, [v_hold] * 3 + [v_run] * 3)
+    ms = plant.motor_params
+    v = [m.voltage_for_torque((0.9 if j < 3 else 1.1) * m.static_friction) for j, m in enumerate(ms)]
+    psi0 = plant.motor_angles().ravel().copy()
+    for _ in range(1000):
+        plant.step(DT, v)
     w = plant.motor_velocities().ravel()
-    assert np.all(np.abs(w[:3]) < m.friction_velocity)
-    kn, ken = m.gear_ratio * m.torque_constant, m.gear_ratio * m.back_emf_constant
-    w_run = 0.5 * m.coulomb_friction / (kn * ken / m.resistance + m.viscous_friction)
-    assert np.allclose(w[3:], w_run, rtol=1e-6) and w_run > 2 * m.friction_velocity
+    assert np.array_equal(plant.motor_angles().ravel()[:3], psi0[:3])
+    assert np.all(w[:3] == 0.0)
+    for j in range(3, 6):
+        m = ms[j]
+        kn, ken = m.gear_ratio * m.torque_constant, m.gear_ratio * m.back_emf_constant
+        w_run = (kn * v[j] / m.resistance - m.coulomb_friction) / (kn * ken / m.resistance + m.viscous_friction)
+        assert w[j] == pytest.approx(w_run, rel=1e-6) and w_run > 0.1
+
+
+def test_a_running_motor_sticks_again_when_the_drive_drops_below_breakaway(rig):
+    """Running at 1.1 x breakaway, then the torque falls to 0.9 x breakaway (above Coulomb: it
+    keeps running), then to 0.5 x Coulomb: it decelerates, stops and stays stopped (speed
+    exactly 0, angle frozen) instead of creeping or chattering."""
+    plant = Plant(rig, backlash=FREE, lock_frame=True)
+    plant.reset(START)
+    ms = plant.motor_params
+
+    def volts(k):
+        return [m.voltage_for_torque(k * m.static_friction) for m in ms]
+
+    for _ in range(300):
+        plant.step(DT, volts(1.1))
+    assert np.all(plant.motor_velocities() > 0.0)
+    for _ in range(300):
+        plant.step(DT, volts(0.9))
+    assert np.all(plant.motor_velocities() > 0.0)  # above Coulomb: still slipping
+    low = [m.voltage_for_torque(0.5 * m.coulomb_friction) for m in ms]
+    for _ in range(300):
+        plant.step(DT, low)
+    psi = plant.motor_angles().copy()
+    assert np.all(plant.motor_velocities() == 0.0)
+    for _ in range(300):
+        plant.step(DT, low)
+    assert np.array_equal(plant.motor_angles(), psi)
+    assert plant.unconverged_substeps == 0
 
 
 def test_motor_and_link_move_independently_inside_the_gap(rig):
     """Gravity off, unpowered, motors floating at the centre of their bands, the chain coasting:
     until a flank is reached the rotors keep their own speed (here: 0) while the links move."""
     p = dataclasses.replace(rig, gravity=0.0)
-    motors = motors_from_armature(p.arms, MotorParams(coulomb_friction=0.0, viscous_friction=0.0))
+    motors = motors_from_armature(p.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.0))
     plant = Plant(p, motors)
     plant.reset(START, velocity=(0.02, 0.0, 0.0))
     plant.reset(dataclasses.replace(plant.state(), motor_rates=(0.0,) * 6))  # rotors at rest, links moving

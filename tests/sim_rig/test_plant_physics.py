@@ -41,7 +41,7 @@ def rig():
 def _conservative(params, gravity: float):
     """The rig with every loss removed: no friction, no gear or beam damping, open motors."""
     p = dataclasses.replace(params, gravity=gravity, beam=dataclasses.replace(params.beam, damping_ratio=0.0))
-    motors = motors_from_armature(p.arms, MotorParams(coulomb_friction=0.0, viscous_friction=0.0))
+    motors = motors_from_armature(p.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.0))
     return p, motors, dataclasses.replace(BacklashParams(), damping=(0.0,) * 6)
 
 
@@ -205,7 +205,7 @@ def test_rigid_limit_is_the_slow_subsystem_with_motor_armature(rig):
     constant voltages for 0.3 s, the plant follows RK4 on SlowSubsystem(true params) whose
     armature is the rotors' J_m N^2 and whose joint torques are the motors' torque-speed law,
     to 1e-6 m over a 2.5 cm motion."""
-    motors = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, viscous_friction=0.02))
+    motors = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0, viscous_friction=0.02))
     plant = Plant(rig, motors, BacklashParams.uniform(0.0, stiffness=1e6, damping=0.0), n_modes=0)
     sub = SlowSubsystem(rig)  # armature_kg_m2 of the config = J_m N^2 of the motors
     x0 = np.array([0.58, 0.15, 0.1])
