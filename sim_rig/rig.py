@@ -32,7 +32,29 @@ from sim_rig.actuators.gearbox import BacklashParams
 from sim_rig.daq.harness import Harness
 from sim_rig.plant.plant import Plant
 
-__all__ = ["EmulatedRig", "RealTimeRunner"]
+__all__ = ["EmulatedRig", "RealTimeRunner", "holding_torques", "static_sag"]
+
+
+def static_sag(params, modes, midpoint) -> np.ndarray:
+    """The beam's static modal deflection under its weight at a midpoint pose (the plant's
+    mass-normalised clamped-clamped modes ``modes``)."""
+    th = float(np.asarray(midpoint, dtype=float)[2])
+    return -params.gravity * np.cos(th) * modes.gamma_uniform / modes.omega**2
+
+
+def holding_torques(params, modes, midpoint) -> np.ndarray:
+    """The six joint torques (N m) that hold the rig at rest at ``midpoint`` with the beam in its
+    static sag: gravity of the arms and the beam shared between the grasps as
+    ``SlowSubsystem.task_to_joint_torques`` does (no internal squeeze). What the unpowered gear
+    trains' static friction must hold (sim_rig/actuators/motor.py) and the gear preload of a
+    reset. ``modes``: the plant's ``BeamModes`` (None: a rigid beam)."""
+    x = np.asarray(midpoint, dtype=float)
+    sub = SlowSubsystem(params)
+    _, _, u = sub.matrices(x, np.zeros(3))
+    if modes is not None:
+        u = u + np.array([0.0, 0.0, -params.gravity * np.sin(x[2])
+                          * float(modes.gamma_uniform @ static_sag(params, modes, x))])
+    return np.concatenate(sub.task_to_joint_torques(x, u))
 
 
 class EmulatedRig:
@@ -77,13 +99,9 @@ class EmulatedRig:
 
     def reset(self, midpoint=None, seed: Optional[int] = None) -> None:
         x = np.array(self.cfg.simulation.initial_midpoint if midpoint is None else midpoint, dtype=float)
-        sub = SlowSubsystem(self.params)
-        _, _, g = sub.matrices(x, np.zeros(3))
         modes = self.plant.modes
-        c, s = np.cos(x[2]), np.sin(x[2])
-        sag = -self.params.gravity * c * modes.gamma_uniform / modes.omega**2
-        u = g + np.array([0.0, 0.0, -self.params.gravity * s * float(modes.gamma_uniform @ sag)])
-        tau = np.concatenate(sub.task_to_joint_torques(x, u))
+        sag = None if modes is None else static_sag(self.params, modes, x)
+        tau = holding_torques(self.params, modes, x)
         self.plant.reset(x, seed=0 if seed is None else seed, modes=sag, preload=tau)
         self.sense()
 

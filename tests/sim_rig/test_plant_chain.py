@@ -15,6 +15,7 @@ import pytest
 from coopbeam_rt.configuration import load_config, system_params
 from coopbeam_rt.model import beam_rigid, kinematics
 from coopbeam_rt.model.slow_subsystem import SlowSubsystem
+from sim_rig.actuators import MotorParams, motors_from_armature
 from sim_rig.plant import ClosedChain, Plant, task_forces
 
 RIG = Path(__file__).resolve().parents[2] / "config" / "rig.yaml"
@@ -94,7 +95,9 @@ def test_task_forces_is_the_transpose_of_the_velocity_map(rig):
 def test_joint_angles_stay_continuous_across_the_atan2_cut(rig):
     """Arm 2 reaches left: its wrist direction from its base is near +-pi, and crosses atan2's
     cut when the wrist passes below the base; q must stay continuous (no 2 pi jump)."""
-    plant = Plant(rig, n_modes=0)
+    # no dry friction in the gears, so that the unpowered rig really falls through the cut
+    free = motors_from_armature(rig.arms, MotorParams(coulomb_friction=0.0, static_friction=0.0))
+    plant = Plant(rig, free, n_modes=0)
     plant.reset((0.58, 0.10, 0.1), velocity=(0.0, -0.4, 0.0))
     q_prev = plant.joint_angles().copy()
     for _ in range(400):
