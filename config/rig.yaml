@@ -255,3 +255,10 @@ actuation:  # what the controller believes about each drive (torque -> volts -> 
   back_emf_v_s_per_rad: 0.02  # provisional: k_e = k_t in SI
   gear_ratio: 139  # provisional: planetary head
   duty_limit: 0.95  # our choice: keep 5 % of the supply in reserve
+  # Gear-train friction fed forward on the reference joint speed, tau_c tanh(w_ref / w_0) + b w_ref
+  # (control/actuation.py). Provisional: the gearhead's nominal Coulomb friction at the joint, joints
+  # 1, 2 chain-driven from the base (rotor 0.3 + 3-stage planetary 1.0 + chain 1.7 N m), joint 3 with
+  # its gearmotor on the joint (0.3 + 0.5 + 0.2); not measured on the rig (a friction run would).
+  coulomb_friction_n_m: [3.0, 3.0, 1.0]  # provisional, see above (breakaway 5.5 / 5.5 / 2.0 not fed forward)
+  viscous_friction_n_m_s_per_rad: [0.05, 0.05, 0.05]  # provisional: the gearhead's assumed viscous drag
+  friction_speed_rad_s: 0.05  # our choice: w_0, the feed-forward ramps through a reversal within +-0.1 rad/s

@@ -85,7 +85,10 @@ def drive_model(cfg: RigConfig):
     if a is None or cfg.wiring is None:
         raise ValueError("the config needs actuation and wiring sections to drive motors")
     return DriveModel(a.resistance_ohm, a.torque_constant_n_m_per_a, a.back_emf_v_s_per_rad,
-                      a.gear_ratio, cfg.wiring.calibration.drivers.supply_v, a.duty_limit)
+                      a.gear_ratio, cfg.wiring.calibration.drivers.supply_v, a.duty_limit,
+                      coulomb_friction=tuple(a.coulomb_friction_n_m),
+                      viscous_friction=tuple(a.viscous_friction_n_m_s_per_rad),
+                      friction_speed=a.friction_speed_rad_s)
 
 
 def cooperative_controller(cfg: RigConfig, dt: float | None = None):

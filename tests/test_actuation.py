@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from coopbeam_rt.control.actuation import DriveModel
 
@@ -36,3 +37,57 @@ def test_a_nan_torque_stays_nan_for_the_safety_monitor():
     d = np.array(DRIVE.duty_rows([[math.nan, 0.0, 0.0], [0.0] * 3], [[0.0] * 3] * 2))
     assert math.isnan(d[0, 0])
     assert np.isnan(DRIVE.duty(np.array([math.nan]), np.zeros(1))[0])
+
+
+FRICTION = DriveModel(resistance=2.0, torque_constant=0.02, back_emf_constant=0.02, gear_ratio=139.0,
+                      supply_voltage=12.0, duty_limit=0.95, coulomb_friction=(3.0, 3.0, 1.0),
+                      viscous_friction=(0.05, 0.05, 0.05), friction_speed=0.05)
+
+
+def test_friction_feed_forward_rows_equal_the_array_law():
+    rng = np.random.default_rng(7)
+    tau = rng.normal(size=(2, 3)) * 4.0
+    speed = rng.normal(size=(2, 3)) * 0.1  # many within a few w_0 of zero
+    ref = FRICTION.duty(tau, speed)
+    out = np.array(FRICTION.duty_rows(tau.tolist(), speed.tolist()))
+    np.testing.assert_allclose(out, ref, rtol=1e-14, atol=1e-16)
+    expect = (tau + np.array([3.0, 3.0, 1.0]) * np.tanh(speed / 0.05) + 0.05 * speed) / FRICTION.stall_torque \
+        + speed * FRICTION.back_emf_constant * FRICTION.gear_ratio / FRICTION.supply_voltage
+    np.testing.assert_allclose(ref, np.clip(expect, -0.95, 0.95), rtol=1e-12)
+
+
+def test_friction_feed_forward_follows_the_reference_speed_smoothly():
+    """Sign from the reference speed; zero at standstill; nearly the full Coulomb level at
+    3 w_0; and continuous through a reversal (no jump of 2 tau_c between two ticks)."""
+    zero = [[0.0] * 3] * 2
+    assert FRICTION.duty_rows(zero, zero) == [[0.0] * 3] * 2
+    w = np.linspace(-0.2, 0.2, 401)  # reference speeds through a reversal, 1 mrad/s apart
+    ff = np.array([FRICTION.friction_torque(np.array([v, v, v])) for v in w])
+    assert np.all(np.sign(ff[:, 0]) == np.sign(w))
+    assert abs(ff[w >= 0.15][0, 0]) > 0.99 * 3.0
+    assert np.abs(np.diff(ff[:, 0])).max() < 0.1  # at most 3 tau_c / (w_0 / 1 mrad/s) per step
+    assert ff[-1, 2] == pytest.approx(1.0 * math.tanh(4.0) + 0.05 * 0.2)
+
+
+def test_the_rig_config_feeds_the_nominal_gearhead_friction_forward():
+    from pathlib import Path
+
+    from coopbeam_rt.configuration import load_config
+    from coopbeam_rt.factory import drive_model
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "rig.yaml")
+    d = drive_model(cfg)
+    assert d.coulomb_friction == tuple(cfg.actuation.coulomb_friction_n_m)
+    assert min(d.coulomb_friction) > 0.0 and d.friction_speed == cfg.actuation.friction_speed_rad_s
+
+
+def test_a_negative_friction_is_a_config_error(tmp_path):
+    from pathlib import Path
+
+    from coopbeam_rt.configuration import load_config
+
+    src = (Path(__file__).resolve().parents[1] / "config" / "rig.yaml").read_text()
+    bad = tmp_path / "rig.yaml"
+    bad.write_text(src.replace("coulomb_friction_n_m: [3.0, 3.0, 1.0]", "coulomb_friction_n_m: [3.0, -3.0, 1.0]"))
+    with pytest.raises(Exception, match="coulomb_friction_n_m"):
+        load_config(bad)

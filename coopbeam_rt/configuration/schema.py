@@ -499,6 +499,11 @@ class ActuationConfig(_Section):
     back_emf_v_s_per_rad: PositiveFloat  # at the rotor
     gear_ratio: PositiveFloat
     duty_limit: Annotated[Number, Field(gt=0, le=1)] = 1.0
+    # nominal gear-train friction fed forward on the reference joint speed (control/actuation.py),
+    # at the joint, for joints 1, 2, 3 (both arms: the same drives)
+    coulomb_friction_n_m: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
+    viscous_friction_n_m_s_per_rad: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
+    friction_speed_rad_s: PositiveFloat = 0.05  # w_0 of the feed-forward's tanh(w_ref / w_0)
 
 
 class RigConfig(_Section):

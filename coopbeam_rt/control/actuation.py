@@ -14,15 +14,32 @@ error that needs no sensor, has no delay and no noise. Feeding the measured (fil
 forward instead cancels that damping with a delayed, noisy copy of it; on the emulated rig the
 loop then chatters into saturation (docs/rig-control.md).
 
+Gear-train friction: a 139:1 gearhead with a chain drive holds several N m of dry friction (the
+rig's arms stay put unpowered because of it), which a torque loop alone would leave as a dead
+zone of tau_c / K at every reversal. The drive model therefore adds the *nominal* friction to the
+commanded torque, from the same reference speed (no sensor noise, no delay):
+
+    tau_motor = tau + tau_c tanh(w_ref / w_0) + b w_ref,     w_0 = friction_speed (0.05 rad/s)
+
+The tanh makes the feed-forward a smooth function of the reference: it ramps through a reversal
+over ~2 w_0 of reference speed (a few ms of the rig's circle, whose joint speeds peak near
+1-1.5 rad/s), instead of jumping by 2 tau_c in one tick, and it is zero at a standstill of the
+reference, where the static friction holds the arm anyway and a feed-forward would only decide
+for the controller which way to break away. Only Coulomb and viscous parts are fed forward, not
+the breakaway: the excess of static over Coulomb is the controller's to overcome.
+
 ``torque_per_duty`` (= ``stall_torque``, N k_t V_s / R = 16.68 N m) is also the factor between
 the paper's hardware controller unit (a duty fraction) and N m: the rig's ``output_scale``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+FRICTION_SPEED = 0.05  # rad/s: w_0 of the tanh friction feed-forward (module docstring)
 
 
 def _saturate(v: float, lim: float) -> float:
@@ -39,11 +56,36 @@ class DriveModel:
     gear_ratio: float  # rotor turns per joint turn
     supply_voltage: float  # V
     duty_limit: float = 1.0
+    coulomb_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m at the joint, joints 1-3
+    viscous_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m s/rad at the joint
+    friction_speed: float = FRICTION_SPEED  # rad/s, w_0 of tanh(w_ref / w_0)
+
+    def __post_init__(self) -> None:
+        for name in ("coulomb_friction", "viscous_friction"):
+            vals = tuple(float(v) for v in getattr(self, name))
+            if len(vals) != 3 or min(vals) < 0.0:
+                raise ValueError(f"DriveModel.{name} needs 3 values >= 0 (joints 1-3), got {vals!r}")
+            object.__setattr__(self, name, vals)
+        if not self.friction_speed > 0.0:
+            raise ValueError(f"DriveModel.friction_speed must be > 0, got {self.friction_speed!r}")
+
+    @property
+    def has_friction(self) -> bool:
+        return any(self.coulomb_friction) or any(self.viscous_friction)
+
+    def friction_torque(self, speed: np.ndarray) -> np.ndarray:
+        """The friction feed-forward (N m) at reference joint speeds ``speed`` (..., 3)."""
+        w = np.asarray(speed, dtype=float)
+        return (np.asarray(self.coulomb_friction) * np.tanh(w / self.friction_speed)
+                + np.asarray(self.viscous_friction) * w)
 
     def duty(self, torque: np.ndarray, speed: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Duty for joint torques (N m) at joint speeds (rad/s), elementwise, saturated.
-        ``speed``: the reference joint speeds (see the module docstring)."""
+        ``speed``: the reference joint speeds (see the module docstring); with friction set,
+        the arrays' last axis is the joint (3)."""
         n = self.gear_ratio
+        if self.has_friction:
+            torque = torque + self.friction_torque(speed)
         v = torque * (self.resistance / (n * self.torque_constant)) + speed * (self.back_emf_constant * n)
         out = np.divide(v, self.supply_voltage, out=out)
         return np.clip(out, -self.duty_limit, self.duty_limit, out=out)
@@ -56,7 +98,12 @@ class DriveModel:
         a = self.resistance / (n * self.torque_constant * self.supply_voltage)
         b = self.back_emf_constant * n / self.supply_voltage
         lim = self.duty_limit
-        return [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
+        if not self.has_friction:
+            return [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
+        tc, bv, iw0 = self.coulomb_friction, self.viscous_friction, 1.0 / self.friction_speed
+        tanh = math.tanh
+        return [[_saturate(a * (t + c * tanh(w * iw0) + d * w) + b * w, lim)
+                 for t, w, c, d in zip(tr, wr, tc, bv)] for tr, wr in zip(torque, speed)]
 
     @property
     def back_emf_damping(self) -> float:
