@@ -117,7 +117,7 @@ fatac:
   manipulators:
     - period_s: 20.0  # Table 4: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [112.0, 112.0, 28.0]  # Table 4: diag(28 28 28); x, y 4x (stiffness K_d Lambda 16.68 = 2055 N/m, 3360 N/m with arm 2: ~3 N of joint friction -> ~1 mm), theta as Table 4
+      lambda: [150.0, 150.0, 28.0]  # Table 4: diag(28 28 28); x, y 5.36x (stiffness K_d Lambda 16.68 = 2750 N/m, 4500 N/m with arm 2): raised from 4x (112) with the gears' stick-slip (breakaway 5.5 N m vs Coulomb 1.6: the excess at each reversal is the feedback's), demo x RMSE 3.02 -> 2.74 mm; theta as Table 4
       kd: [1.1, 1.1, 0.2]  # Table 4: diag(1.1 1.1 1.1); x, y as Table 4; theta 0.2: 0.6 and above limit-cycle through the joint-3 backlash and gear compliance
       q_m: 1000.0  # Table 4: Q_M = 1000 I (kept: effectively no M adaptation; v' carries Lambda e' noise, and E[s v'] != 0 drifts M^ -- q_m = 1 diverges)
       q_c: 0.2  # Table 4: Q_C = 1000 I (no adaptation within 2 s); 0.2 learns the velocity-proportional loads (friction, back-EMF residue); 0.05 with q_g 0.25 goes unstable
@@ -127,7 +127,7 @@ fatac:
       output_scale: [16.68, 16.68, 16.68]  # our derivation (above): paper unit = duty; N k_t V_s / R per unit
     - period_s: 20.0  # Table 5: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [108.0, 112.0, 28.0]  # Table 5: diag(27 28 28); x, y 4x, theta as Table 5
+      lambda: [145.0, 150.0, 28.0]  # Table 5: diag(27 28 28); x, y 5.36x as arm 1 (stick-slip), theta as Table 5
       kd: [0.7, 0.7, 0.2]  # Table 5: diag(0.7 0.7 3.7); x, y as Table 5; theta 0.2 (3.7 limit-cycles, see arm 1)
       q_m: 1000.0  # Table 5: Q_M = 1000 I (kept, as arm 1)
       q_c: 0.2  # Table 5: Q_C = 1000 I; 0.2 as arm 1
@@ -255,10 +255,13 @@ actuation:  # what the controller believes about each drive (torque -> volts -> 
   back_emf_v_s_per_rad: 0.02  # provisional: k_e = k_t in SI
   gear_ratio: 139  # provisional: planetary head
   duty_limit: 0.95  # our choice: keep 5 % of the supply in reserve
-  # Gear-train friction fed forward on the reference joint speed, tau_c tanh(w_ref / w_0) + b w_ref
-  # (control/actuation.py). Provisional: the gearhead's nominal Coulomb friction at the joint, joints
-  # 1, 2 chain-driven from the base (rotor 0.3 + 3-stage planetary 1.0 + chain 1.7 N m), joint 3 with
-  # its gearmotor on the joint (0.3 + 0.5 + 0.2); not measured on the rig (a friction run would).
-  coulomb_friction_n_m: [3.0, 3.0, 1.0]  # provisional, see above (breakaway 5.5 / 5.5 / 2.0 not fed forward)
+  # Gear-train friction fed forward on the reference joint speed (control/actuation.py):
+  # [tau_c + (tau_s - tau_c) exp(-(w/w_s)^2)] tanh(w/w_0) + b w. Provisional: the gearhead's nominal
+  # values at the joint (sim_rig/actuators/motor.py has the reasoning): joints 1, 2 chain-driven from
+  # the base (Coulomb: rotor 0.3 + 3-stage planetary 1.0 + chain 0.3 N m), joint 3 with its gearmotor
+  # on the joint (0.3 + 0.4 + 0.1); not measured on the rig (a slow friction run would measure them).
+  coulomb_friction_n_m: [1.6, 1.6, 0.8]  # provisional, see above
   viscous_friction_n_m_s_per_rad: [0.05, 0.05, 0.05]  # provisional: the gearhead's assumed viscous drag
   friction_speed_rad_s: 0.05  # our choice: w_0, the feed-forward ramps through a reversal within +-0.1 rad/s
+  static_friction_n_m: [5.5, 5.5, 2.0]  # provisional: breakaway; its excess is fed forward only around reversals (without it the emulated demo's stick-slip grew into saturation)
+  breakaway_speed_rad_s: 0.05  # our choice: w_s; 0.1 tracked worse (3.1 mm x), 0.05 and 0.03 alike

@@ -88,7 +88,9 @@ def drive_model(cfg: RigConfig):
                       a.gear_ratio, cfg.wiring.calibration.drivers.supply_v, a.duty_limit,
                       coulomb_friction=tuple(a.coulomb_friction_n_m),
                       viscous_friction=tuple(a.viscous_friction_n_m_s_per_rad),
-                      friction_speed=a.friction_speed_rad_s)
+                      friction_speed=a.friction_speed_rad_s,
+                      breakaway_friction=tuple(a.static_friction_n_m),
+                      breakaway_speed=a.breakaway_speed_rad_s)
 
 
 def cooperative_controller(cfg: RigConfig, dt: float | None = None):

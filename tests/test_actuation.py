@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -69,6 +70,23 @@ def test_friction_feed_forward_follows_the_reference_speed_smoothly():
     assert ff[-1, 2] == pytest.approx(1.0 * math.tanh(4.0) + 0.05 * 0.2)
 
 
+def test_the_breakaway_bump_acts_around_reversals_only():
+    """tau_s > tau_c adds (tau_s - tau_c) exp(-(w/w_s)^2) to the level: above the plain
+    Coulomb feed-forward near a reversal, equal to it at speed, zero at a standstill; with
+    tau_s = tau_c the law is the plain one."""
+    bump = dataclasses.replace(FRICTION, breakaway_friction=(5.5, 5.5, 2.0), breakaway_speed=0.05)
+    same = dataclasses.replace(FRICTION, breakaway_friction=FRICTION.coulomb_friction)
+    for w in (0.01, 0.03, 0.05):
+        assert bump.friction_torque(np.full(3, w))[0] > FRICTION.friction_torque(np.full(3, w))[0] + 0.1
+    fast = np.full(3, 1.0)
+    np.testing.assert_allclose(bump.friction_torque(fast), FRICTION.friction_torque(fast), rtol=1e-9)
+    assert np.all(bump.friction_torque(np.zeros(3)) == 0.0)
+    w = np.random.default_rng(3).normal(size=(2, 3)) * 0.1
+    np.testing.assert_array_equal(same.friction_torque(w), FRICTION.friction_torque(w))
+    tau = np.zeros((2, 3))
+    np.testing.assert_allclose(np.array(bump.duty_rows(tau.tolist(), w.tolist())), bump.duty(tau, w), rtol=1e-14)
+
+
 def test_the_rig_config_feeds_the_nominal_gearhead_friction_forward():
     from pathlib import Path
 
@@ -88,6 +106,6 @@ def test_a_negative_friction_is_a_config_error(tmp_path):
 
     src = (Path(__file__).resolve().parents[1] / "config" / "rig.yaml").read_text()
     bad = tmp_path / "rig.yaml"
-    bad.write_text(src.replace("coulomb_friction_n_m: [3.0, 3.0, 1.0]", "coulomb_friction_n_m: [3.0, -3.0, 1.0]"))
+    bad.write_text(src.replace("coulomb_friction_n_m: [1.6, 1.6, 0.8]", "coulomb_friction_n_m: [1.6, -1.6, 0.8]"))
     with pytest.raises(Exception, match="coulomb_friction_n_m"):
         load_config(bad)

@@ -256,8 +256,8 @@ def test_output_scale_is_the_drives_torque_per_duty(cfg) -> None:
 
 
 def test_circle_is_within_the_drives(cfg) -> None:
-    """The configured period is feasible: feed-forward duty (nominal model, back-EMF, an
-    assumed 0.3 N m Coulomb friction) stays below the duty limit with room for feedback."""
+    """The configured period is feasible: feed-forward duty (nominal model, back-EMF, the
+    drive model's nominal gear friction) stays below the duty limit with room for feedback."""
     nominal = SlowSubsystem(system_params(cfg, "nominal"))
     drive = factory.drive_model(cfg)
     circle = factory.trajectory(cfg)
@@ -267,8 +267,7 @@ def test_circle_is_within_the_drives(cfg) -> None:
         m, h = nominal.dynamics(x, xd)
         taus = nominal.task_to_joint_torques(x, m @ xdd + h)
         for i, st in enumerate(nominal.arm_states(x, xd)):
-            tau = taus[i] + 0.3 * np.sign(st.qd)
-            peak = max(peak, float(np.abs(drive.duty(tau, st.qd)).max()))
+            peak = max(peak, float(np.abs(drive.duty(taus[i], st.qd)).max()))
     assert peak < 0.75 * cfg.actuation.duty_limit, peak
 
 

@@ -504,6 +504,9 @@ class ActuationConfig(_Section):
     coulomb_friction_n_m: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
     viscous_friction_n_m_s_per_rad: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
     friction_speed_rad_s: PositiveFloat = 0.05  # w_0 of the feed-forward's tanh(w_ref / w_0)
+    # breakaway (static) friction: its excess over Coulomb is fed forward around reversals only
+    static_friction_n_m: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
+    breakaway_speed_rad_s: PositiveFloat = 0.05  # w_s of the bump exp(-(w_ref / w_s)^2)
 
 
 class RigConfig(_Section):

@@ -19,14 +19,19 @@ rig's arms stay put unpowered because of it), which a torque loop alone would le
 zone of tau_c / K at every reversal. The drive model therefore adds the *nominal* friction to the
 commanded torque, from the same reference speed (no sensor noise, no delay):
 
-    tau_motor = tau + tau_c tanh(w_ref / w_0) + b w_ref,     w_0 = friction_speed (0.05 rad/s)
+    tau_motor = tau + [tau_c + (tau_s - tau_c) exp(-(w_ref / w_s)^2)] tanh(w_ref / w_0) + b w_ref
 
-The tanh makes the feed-forward a smooth function of the reference: it ramps through a reversal
-over ~2 w_0 of reference speed (a few ms of the rig's circle, whose joint speeds peak near
-1-1.5 rad/s), instead of jumping by 2 tau_c in one tick, and it is zero at a standstill of the
+with w_0 = ``friction_speed`` (0.05 rad/s) and w_s = ``breakaway_speed`` (0.05 rad/s). The tanh
+makes the feed-forward a smooth function of the reference: it ramps through a reversal over
+~2 w_0 of reference speed (a few ms of the rig's circle, whose joint speeds peak near
+1.5-2 rad/s), instead of jumping by 2 tau_c in one tick, and it is zero at a standstill of the
 reference, where the static friction holds the arm anyway and a feed-forward would only decide
-for the controller which way to break away. Only Coulomb and viscous parts are fed forward, not
-the breakaway: the excess of static over Coulomb is the controller's to overcome.
+for the controller which way to break away. The Gaussian bump (a Stribeck-shaped belief) adds
+part of the breakaway excess tau_s - tau_c just around a reversal, where the joint sticks and
+must break away again in the new direction: without it the feedback has to build that torque
+from tracking error (on the emulated rig: a 20 Hz stick-slip oscillation that grew into
+saturation with the Section 6 gains, docs/sim-rig-plant.md). With tau_s = tau_c (or 0) the bump
+vanishes: plain Coulomb + viscous.
 
 ``torque_per_duty`` (= ``stall_torque``, N k_t V_s / R = 16.68 N m) is also the factor between
 the paper's hardware controller unit (a duty fraction) and N m: the rig's ``output_scale``.
@@ -59,15 +64,21 @@ class DriveModel:
     coulomb_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m at the joint, joints 1-3
     viscous_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m s/rad at the joint
     friction_speed: float = FRICTION_SPEED  # rad/s, w_0 of tanh(w_ref / w_0)
+    breakaway_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m, tau_s; <= tau_c: no bump
+    breakaway_speed: float = FRICTION_SPEED  # rad/s, w_s of the bump exp(-(w_ref / w_s)^2)
 
     def __post_init__(self) -> None:
-        for name in ("coulomb_friction", "viscous_friction"):
+        for name in ("coulomb_friction", "viscous_friction", "breakaway_friction"):
             vals = tuple(float(v) for v in getattr(self, name))
             if len(vals) != 3 or min(vals) < 0.0:
                 raise ValueError(f"DriveModel.{name} needs 3 values >= 0 (joints 1-3), got {vals!r}")
             object.__setattr__(self, name, vals)
-        if not self.friction_speed > 0.0:
-            raise ValueError(f"DriveModel.friction_speed must be > 0, got {self.friction_speed!r}")
+        for name in ("friction_speed", "breakaway_speed"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"DriveModel.{name} must be > 0, got {getattr(self, name)!r}")
+        # the bump's height per joint: the breakaway's excess over Coulomb (never negative)
+        object.__setattr__(self, "_excess", tuple(max(s - c, 0.0) for s, c in
+                                                  zip(self.breakaway_friction, self.coulomb_friction)))
 
     @property
     def has_friction(self) -> bool:
@@ -76,8 +87,8 @@ class DriveModel:
     def friction_torque(self, speed: np.ndarray) -> np.ndarray:
         """The friction feed-forward (N m) at reference joint speeds ``speed`` (..., 3)."""
         w = np.asarray(speed, dtype=float)
-        return (np.asarray(self.coulomb_friction) * np.tanh(w / self.friction_speed)
-                + np.asarray(self.viscous_friction) * w)
+        level = np.asarray(self.coulomb_friction) + np.asarray(self._excess) * np.exp(-(w / self.breakaway_speed) ** 2)
+        return level * np.tanh(w / self.friction_speed) + np.asarray(self.viscous_friction) * w
 
     def duty(self, torque: np.ndarray, speed: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Duty for joint torques (N m) at joint speeds (rad/s), elementwise, saturated.
@@ -100,10 +111,11 @@ class DriveModel:
         lim = self.duty_limit
         if not self.has_friction:
             return [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
-        tc, bv, iw0 = self.coulomb_friction, self.viscous_friction, 1.0 / self.friction_speed
-        tanh = math.tanh
-        return [[_saturate(a * (t + c * tanh(w * iw0) + d * w) + b * w, lim)
-                 for t, w, c, d in zip(tr, wr, tc, bv)] for tr, wr in zip(torque, speed)]
+        tc, bv, ex = self.coulomb_friction, self.viscous_friction, self._excess
+        iw0, iws = 1.0 / self.friction_speed, 1.0 / self.breakaway_speed
+        tanh, exp = math.tanh, math.exp
+        return [[_saturate(a * (t + (c + x * exp(-(w * iws) ** 2)) * tanh(w * iw0) + d * w) + b * w, lim)
+                 for t, w, c, d, x in zip(tr, wr, tc, bv, ex)] for tr, wr in zip(torque, speed)]
 
     @property
     def back_emf_damping(self) -> float:

@@ -37,16 +37,21 @@ Dry friction at the gearbox output, per joint (assumed; the paper gives none). S
   about 0.1 A is speed-independent, k_t 0.1 A = 2 mN m at the rotor, x N = 139: **0.3 N m**;
 * 3-stage planetary head: no-load drag ~0.2 N m at the output plus the load-dependent mesh loss,
   which a constant law can only represent at a typical load: a 3-stage head is ~73 % efficient
-  (0.9 per stage), back-driven less, so ~25-30 % of the 1-4 N m the joints carry at rest: about
-  **1.0 N m** for joints 1, 2 (2-4 N m of gravity) and **0.5 N m** for joint 3 (<= 1.4 N m);
-* roller chain, two sprockets, tensioner and the joint's own bearings (joints 1, 2): **1.7 N m**
-  (chain articulation and tensioner friction dominate; joint 3 has only its bearings: 0.2 N m).
+  (0.9 per stage), so ~25 % of the 1-4 N m the joints carry: about **1.0 N m** for joints 1, 2
+  (2-4 N m of gravity) and **0.4 N m** for joint 3 (<= 1.4 N m);
+* roller chain (~98 % efficient), two sprockets, tensioner and the joint's bearings (joints 1,
+  2): **0.3 N m**; joint 3 has only its bearings: **0.1 N m**.
 
-Coulomb: joints 1, 2 ``0.3 + 1.0 + 1.7 = 3.0 N m``; joint 3 ``0.3 + 0.5 + 0.2 = 1.0 N m``.
-Breakaway (static): a greased planetary with brushes and a chain breaks away at 1.5-2x its
-running torque; chosen **5.5 N m** for joints 1, 2 (1.83x) and **2.0 N m** for joint 3 (2x).
-The constraint that fixes the breakaway from below: the unpowered rig must hold every pose it
-sits at. The static holding torques (gravity of the arms and the beam in its sag, shared between
+Coulomb (running): joints 1, 2 ``0.3 + 1.0 + 0.3 = 1.6 N m``; joint 3 ``0.3 + 0.4 + 0.1 =
+0.8 N m``. Breakaway (static), **5.5 N m** for joints 1, 2 and **2.0 N m** for joint 3 (3.4x and
+2.5x the running values): what holds an unpowered arm is the gear train *back-driven from rest*
+by the load. Back-driving, the rotor's static friction (brushes, ~1.5x running) reaches the output
+multiplied by N and divided by the back-drive efficiency of three stages (~0.6-0.7: 0.7 N m),
+every mesh and the chain start from static (mu_s ~ 1.5-2 mu_k) and the load-dependent mesh loss
+is that of the full holding load, not of the running average: a 139:1 3-stage head with a chain
+is in practice not back-drivable by its arm's weight, which is what the paper's rig relies on
+between runs. The constraint that fixes the breakaway from below: the unpowered rig must hold
+every pose it sits at. The static holding torques (gravity of the arms and the beam in its sag, shared between
 the grasps as ``SlowSubsystem.task_to_joint_torques`` does; ``sim_rig.rig.holding_torques``)
 reach, over the start pose and the whole Section 6 circle (centre (0.58, 0.20) m, radius
 0.10 m, theta 0.1 rad), at most 3.98 / 3.86 / 1.43 N m on joints 1 / 2 / 3 (arm 1; arm 2:
@@ -81,7 +86,7 @@ class MotorParams:
     rotor_inertia: float = 2.6e-6  # kg m^2 at the rotor; J_m N^2 = 0.05 kg m^2 at the output
     supply_voltage: float = 12.0  # V, driver supply (12 V class motor)
     current_limit: float = 10.0  # A, driver current limit (MDDS10 / MD10C continuous rating)
-    coulomb_friction: float = 3.0  # N m at the output, slipping (rotor + gearhead + chain, assumed)
+    coulomb_friction: float = 1.6  # N m at the output, slipping (rotor + gearhead + chain, assumed)
     static_friction: float = 5.5  # N m at the output, breakaway (>= coulomb_friction, assumed)
     viscous_friction: float = 0.05  # N m s / rad at the output (assumed)
     inductance: float = 3.0e-4  # H, only to document L/R << 1 ms; not integrated
@@ -130,9 +135,9 @@ class MotorParams:
 
 
 CHAIN_DRIVEN_MOTOR = MotorParams()
-"""Joints 1 and 2: the gearmotor at the base and a chain to the joint (Coulomb 3.0, breakaway 5.5 N m)."""
-JOINT3_MOTOR = MotorParams(coulomb_friction=1.0, static_friction=2.0)
-"""Joint 3: the gearmotor on the joint, no chain (Coulomb 1.0, breakaway 2.0 N m)."""
+"""Joints 1 and 2: the gearmotor at the base and a chain to the joint (Coulomb 1.6, breakaway 5.5 N m)."""
+JOINT3_MOTOR = MotorParams(coulomb_friction=0.8, static_friction=2.0)
+"""Joint 3: the gearmotor on the joint, no chain (Coulomb 0.8, breakaway 2.0 N m)."""
 
 
 def default_motors() -> tuple[MotorParams, ...]:

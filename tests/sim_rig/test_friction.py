@@ -176,7 +176,7 @@ def test_friction_only_dissipates(rig, cfg):
     e1 = plant.energies()
     assert e1.total < e0.total - 0.5 * kin0
     assert np.all(plant.motor_velocities() == 0.0)  # stuck again
-    assert e1.kinetic < 1e-6 * kin0
+    assert e1.kinetic < 1e-4 * kin0  # what is left: the lightly damped beam still ringing
 
 
 def test_stick_slip_runs_restore_bit_for_bit(rig):
