@@ -19,6 +19,7 @@ holding torques (as a rig parked on its brakes), the beam in its static sag.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Literal, Optional
@@ -27,12 +28,57 @@ import numpy as np
 
 from coopbeam_rt.configuration import RigConfig, system_params
 from coopbeam_rt.configuration.wiring import WiringConfig
+from coopbeam_rt.model import beam_rigid, kinematics
 from coopbeam_rt.model.slow_subsystem import SlowSubsystem
 from sim_rig.actuators.gearbox import BacklashParams
 from sim_rig.daq.harness import Harness
 from sim_rig.plant.plant import Plant
 
-__all__ = ["EmulatedRig", "RealTimeRunner", "holding_torques", "static_sag"]
+__all__ = ["EmulatedRig", "RealTimeRunner", "PoseError", "holding_torques", "midpoint_from_joint_angles",
+           "static_sag"]
+
+POSE_TOLERANCE_M = 1e-3  # m: how far arm 2's grasp may be from where arm 1's angles put it
+POSE_TOLERANCE_RAD = 1e-2  # rad: the same for the grasp orientation and every joint angle
+
+
+class PoseError(ValueError):
+    """Six joint angles that do not describe one rig pose (the arms would not hold the beam)."""
+
+
+def midpoint_from_joint_angles(params, q, *, tol_m: float = POSE_TOLERANCE_M,
+                               tol_rad: float = POSE_TOLERANCE_RAD) -> np.ndarray:
+    """The beam midpoint pose X (x0, y0, theta) that joint angles ``q`` (2 x 3 or 6, rad, arm 1
+    then arm 2) put the rig in: forward kinematics of arm 1 gives grasp 1 and with it X;
+    arm 2's forward kinematics must then reach grasp 2 of that X within ``tol_m`` / ``tol_rad``
+    (a closed chain: six angles over-determine three coordinates), and the rig's own inverse
+    kinematics at X (its elbow branches) must give back the six angles within ``tol_rad``.
+    Raises :class:`PoseError` with the mismatch otherwise."""
+    qa = np.asarray(q, dtype=float).reshape(-1)
+    if qa.shape != (6,) or not np.all(np.isfinite(qa)):
+        raise PoseError(f"need 6 finite joint angles (rad, arm 1 then arm 2), got {np.asarray(q).tolist()!r}")
+    geo, hl = params.geometry, 0.5 * params.beam.length
+    lengths = [tuple(link.length for link in arm.links) for arm in params.arms]
+    g1 = kinematics.forward(lengths[0], geo.bases[0], qa[:3])
+    th = float(g1[2]) - geo.grasp_offsets[0]
+    th = math.atan2(math.sin(th), math.cos(th))
+    x = np.array([g1[0] + hl * math.cos(th), g1[1] + hl * math.sin(th), th])
+    g2 = kinematics.forward(lengths[1], geo.bases[1], qa[3:])
+    want = beam_rigid.grasp_poses(x, params.beam.length, geo.grasp_offsets)[1]
+    dpos = math.hypot(g2[0] - want[0], g2[1] - want[1])
+    dphi = abs(math.remainder(float(g2[2] - want[2]), 2.0 * math.pi))
+    if dpos > tol_m or dphi > tol_rad:
+        raise PoseError(f"arm 2's angles {np.round(qa[3:], 4).tolist()} put its grasp {dpos * 1e3:.1f} mm and "
+                        f"{dphi:.3f} rad from where arm 1's {np.round(qa[:3], 4).tolist()} hold the beam's end "
+                        f"(tolerance {tol_m * 1e3:g} mm, {tol_rad:g} rad): not one rig pose")
+    try:
+        q_ik = np.concatenate(SlowSubsystem(params).joint_angles(x))
+    except kinematics.UnreachableError as exc:
+        raise PoseError(f"midpoint {np.round(x, 4).tolist()} from these angles: {exc}") from None
+    dq = np.abs(np.remainder(q_ik - qa + math.pi, 2.0 * math.pi) - math.pi)
+    if dq.max() > tol_rad:
+        raise PoseError(f"joint angles {np.round(qa, 4).tolist()} are not on the rig's elbow branches "
+                        f"(arm 1 elbow-up, arm 2 elbow-down: {np.round(q_ik, 4).tolist()} at that midpoint)")
+    return x
 
 
 def static_sag(params, modes, midpoint) -> np.ndarray:

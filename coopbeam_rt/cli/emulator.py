@@ -58,11 +58,13 @@ def _add_arguments(serve: argparse.ArgumentParser) -> None:
     serve.add_argument("--dt", type=positive_float, default=None, metavar="S",
                        help="emulator period in s (default: simulation.dt_s of the config)")
     serve.add_argument("--plant", choices=("auto", "rig", "held"), default="auto",
-                       help="rig: the full plant (sim_rig.rig); held: joints held at --pose, nothing "
-                       "integrated; auto (default): rig unless --pose is given")
+                       help="rig: the full plant (sim_rig.rig), at rest at the start pose; held: joints "
+                       "held at the pose, nothing integrated, for I/O latency measurements only; auto "
+                       "(default): rig")
     serve.add_argument("--pose", type=_pose, default=None, metavar="Q",
-                       help="hold the joints at these 6 angles (rad, arm 1 then arm 2); default: the "
-                       "inverse kinematics of simulation.initial_midpoint")
+                       help="start pose as 6 joint angles (rad, arm 1 then arm 2): the rig plant starts at "
+                       "rest there (arm 2 must agree with arm 1's forward kinematics within 1 mm), a held "
+                       "plant holds them; default: the inverse kinematics of simulation.initial_midpoint")
     serve.add_argument("--server", choices=("sync", "aio"), default="sync",
                        help="grpc.server with a thread pool (default) or grpc.aio")
     serve.add_argument("--workers", type=int, default=2, metavar="N",
@@ -106,11 +108,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--workers: expected at least 1, got {args.workers}")
 
     from sim_rig.daq.grpc import EmulatorServer, HeldPose
+    from sim_rig.rig import PoseError
 
-    if args.plant == "rig" and args.pose is not None:
-        raise UserError("--pose holds the joints: it needs --plant held (or auto)")
-    server = EmulatorServer(cfg, host=args.host, port=args.port, dt_s=args.dt, plant=args.plant, pose=args.pose,
-                            flavour=args.server, workers=args.workers)
+    try:
+        server = EmulatorServer(cfg, host=args.host, port=args.port, dt_s=args.dt, plant=args.plant,
+                                pose=args.pose, flavour=args.server, workers=args.workers)
+    except PoseError as exc:
+        raise UserError(f"--pose: {exc}") from None
     try:
         port = server.start()
     except (OSError, RuntimeError) as exc:

@@ -60,18 +60,28 @@ PLANTS = ("auto", "rig", "held")
 def make_emulator(cfg: RigConfig, plant: str = "auto", pose: Optional[Any] = None) -> tuple[Harness, Plant]:
     """The harness and plant the server runs.
 
-    ``"rig"``: :class:`sim_rig.rig.EmulatedRig` (the full plant; its harness); ``"held"``: a
-    harness whose joints are held at ``pose`` (default :func:`held_pose`) and that integrates
-    nothing; ``"auto"``: the rig if ``sim_rig.rig`` is there and no pose is given, else held.
+    ``"rig"``: :class:`sim_rig.rig.EmulatedRig` (the full plant; its harness), at rest at the
+    configured ``simulation.initial_midpoint`` or, given ``pose`` (6 joint angles), at the
+    midpoint those angles hold the beam at (:func:`sim_rig.rig.midpoint_from_joint_angles`:
+    arm 1's forward kinematics, arm 2 checked against it; a :class:`sim_rig.rig.PoseError` if
+    they disagree), gears preloaded with the static holding torques, so the unpowered rig stays
+    there (its gear trains' static friction holds it). ``"held"``: a harness whose joints are
+    held at ``pose`` (default :func:`held_pose`) and that integrates nothing: for I/O latency
+    measurements only (deterministic truth, no dynamics). ``"auto"``: the rig if ``sim_rig.rig``
+    is there, else held.
     """
     if plant not in PLANTS:
         raise ValueError(f"plant must be one of {PLANTS}, not {plant!r}")
     if plant == "auto":
-        plant = "rig" if pose is None and importlib.util.find_spec("sim_rig.rig") is not None else "held"
+        plant = "rig" if importlib.util.find_spec("sim_rig.rig") is not None else "held"
     if plant == "rig":
-        from sim_rig.rig import EmulatedRig
+        from coopbeam_rt.configuration import system_params
+        from sim_rig.rig import EmulatedRig, midpoint_from_joint_angles
 
+        x = None if pose is None else midpoint_from_joint_angles(system_params(cfg, "plant"), pose)
         rig = EmulatedRig(cfg)
+        if x is not None:
+            rig.reset(x)
         return rig.harness, RigPlant(rig)
     return Harness.from_config(cfg), HeldPose(held_pose(cfg) if pose is None else pose)
 
