@@ -117,7 +117,7 @@ fatac:
   manipulators:
     - period_s: 20.0  # Table 4: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [150.0, 150.0, 28.0]  # Table 4: diag(28 28 28); x, y 5.36x (stiffness K_d Lambda 16.68 = 2750 N/m, 4500 N/m with arm 2): raised from 4x (112) with the gears' stick-slip (breakaway 5.5 N m vs Coulomb 1.6: the excess at each reversal is the feedback's), demo x RMSE 3.02 -> 2.74 mm; theta as Table 4
+      lambda: [112.0, 112.0, 28.0]  # Table 4: diag(28 28 28); x, y 4x (stiffness K_d Lambda 16.68 = 2055 N/m, 3360 N/m with arm 2: ~3 N of joint friction -> ~1 mm), theta as Table 4; kept with the gears' stiction: 5.36x tracked better in the demo but the lockstep test loop goes unstable between 4.5x and 4.8x (docs/rig-control.md)
       kd: [1.1, 1.1, 0.2]  # Table 4: diag(1.1 1.1 1.1); x, y as Table 4; theta 0.2: 0.6 and above limit-cycle through the joint-3 backlash and gear compliance
       q_m: 1000.0  # Table 4: Q_M = 1000 I (kept: effectively no M adaptation; v' carries Lambda e' noise, and E[s v'] != 0 drifts M^ -- q_m = 1 diverges)
       q_c: 0.2  # Table 4: Q_C = 1000 I (no adaptation within 2 s); 0.2 learns the velocity-proportional loads (friction, back-EMF residue); 0.05 with q_g 0.25 goes unstable
@@ -127,7 +127,7 @@ fatac:
       output_scale: [16.68, 16.68, 16.68]  # our derivation (above): paper unit = duty; N k_t V_s / R per unit
     - period_s: 20.0  # Table 5: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [145.0, 150.0, 28.0]  # Table 5: diag(27 28 28); x, y 5.36x as arm 1 (stick-slip), theta as Table 5
+      lambda: [108.0, 112.0, 28.0]  # Table 5: diag(27 28 28); x, y 4x, theta as Table 5
       kd: [0.7, 0.7, 0.2]  # Table 5: diag(0.7 0.7 3.7); x, y as Table 5; theta 0.2 (3.7 limit-cycles, see arm 1)
       q_m: 1000.0  # Table 5: Q_M = 1000 I (kept, as arm 1)
       q_c: 0.2  # Table 5: Q_C = 1000 I; 0.2 as arm 1
