@@ -49,7 +49,7 @@ import numpy as np
 
 from coopbeam_rt.configuration.wiring import EmulationConfig, TruthPerturbation, WiringConfig
 from coopbeam_rt.model.params import SystemParams
-from sim_rig.actuators.motor import MotorParams, motors_from_armature
+from sim_rig.actuators.motor import MotorParams, default_motors, motors_from_armature
 from sim_rig.devices.hall import HallParams
 from sim_rig.devices.strain import jig_deflection_per_curvature
 
@@ -96,6 +96,7 @@ class TruthError(ValueError):
 
 
 def _motor_fields() -> set[str]:
+    """The MotorParams fields this emulator's motor model has (friction fields come and go)."""
     return {f.name for f in dataclasses.fields(MotorParams)}
 
 
@@ -173,19 +174,29 @@ class RigTruth:
             for a, b in enumerate(plant.geometry.bases))
         params = replace(plant, arms=tuple(arms), geometry=replace(plant.geometry, bases=bases))
 
-        # motors: the hardware's gearmotor with the rotor inertia of each joint's armature
+        # motors: the hardware's gearmotors (per-joint friction) with the rotor inertia of each
+        # joint's armature
         hw = emu.hardware.motors  # type: ignore[union-attr]
-        base_kw = {f: float(getattr(hw, k)) for f, k in _ANCHOR_KEYS.items()
-                   if f in have and getattr(hw, k) is not None}
-        base = MotorParams(**base_kw)
+        bases = []
+        for i, m in enumerate(default_motors()):
+            kw: dict[str, float] = {}
+            for f, k in _ANCHOR_KEYS.items():
+                v = getattr(hw, k)
+                if f in have and v is not None:
+                    kw[f] = float(v[i % 3]) if isinstance(v, tuple) else float(v)
+            bases.append(replace(m, **kw))
         motors = []
-        for i, m in enumerate(motors_from_armature(params.arms, base)):
+        for i, m in enumerate(motors_from_armature(params.arms, bases)):
             changes = {}
             for k, f in enumerate(_MOTOR_SLOTS):
                 if f not in have:
                     continue
                 band = pert.motor_constants_fraction if f in _CONSTANT_FIELDS else pert.friction_fraction
                 changes[f] = getattr(m, f) * (1.0 + draw(_SLOT_MOTOR + len(_MOTOR_SLOTS) * i + k, band))
+            if "static_friction" in changes and "coulomb_friction" in changes:
+                # drawn apart, the breakaway could fall below the slipping friction (a motor model
+                # that refuses it): it never does on a gear train, so it is kept at least that
+                changes["static_friction"] = max(changes["static_friction"], changes["coulomb_friction"])
             motors.append(replace(m, **changes))
 
         truth = replace(sensors, motors=tuple(motors), params=params)

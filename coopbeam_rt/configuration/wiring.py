@@ -1086,18 +1086,35 @@ TRUTH_KEYS_HELP = ("motor[i].<resistance_ohm|torque_constant_n_m_per_a|back_emf_
                    "strain.<gain_v_per_m|offset_v>")
 
 
+PerJoint = Annotated[tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat],
+                     _exactly(3, "values, joints 1, 2, 3 (the same on both arms)")]
+
+
 class EmulatedMotor(_Section):
-    """The gearmotor the emulator's hardware nominally has (all six joints; the truth perturbs
-    each joint's own copy). Defaults are ``sim_rig.actuators.motor.MotorParams``'s."""
+    """The gearmotors the emulator's hardware nominally has (the truth perturbs each joint's
+    own copy). Friction is per joint 1, 2, 3 (the same on both arms: chain-driven joints 1 and
+    2, joint 3 on its motor); a friction key left out keeps ``sim_rig.actuators.motor``'s
+    per-joint default (``default_motors``)."""
 
     resistance_ohm: PositiveFloat = 2.0
     torque_constant_n_m_per_a: PositiveFloat = 0.02
     back_emf_v_s_per_rad: PositiveFloat = 0.02
     gear_ratio: PositiveFloat = 139.0
-    coulomb_friction_n_m: NonNegativeFloat = 0.3  # at the gearbox output
-    viscous_friction_n_m_s_per_rad: NonNegativeFloat = 0.05  # at the gearbox output
-    # breakaway torque at the output; used only where the plant's motor model has it
-    static_friction_n_m: Optional[NonNegativeFloat] = None
+    coulomb_friction_n_m: Optional[PerJoint] = None  # slipping, at the gearbox output
+    viscous_friction_n_m_s_per_rad: Optional[PerJoint] = None  # at the gearbox output
+    static_friction_n_m: Optional[PerJoint] = None  # breakaway, at the gearbox output
+
+    @classmethod
+    def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:
+        tc, ts = data.get("coulomb_friction_n_m"), data.get("static_friction_n_m")
+        problems: list[Problem] = []
+        if isinstance(tc, (list, tuple)) and isinstance(ts, (list, tuple)) and len(tc) == len(ts) == 3:
+            for j in range(3):
+                c, st = _real({"v": tc[j]}, "v"), _real({"v": ts[j]}, "v")
+                if c is not None and st is not None and st < c:
+                    problems.append((("static_friction_n_m", j), f"expected a breakaway >= the "
+                                     f"Coulomb friction of joint {j + 1} ({c!r} N m)", st))
+        return problems
 
 
 class EmulatedHallSensor(_Section):

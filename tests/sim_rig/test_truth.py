@@ -50,16 +50,17 @@ def test_every_quantity_moves_from_the_anchor_by_an_amount_in_its_band(cfg: RigC
     t = RigTruth.from_config(cfg, seed)
     have = {f.name for f in dataclasses.fields(MotorParams)}
     anchor_motor = {"resistance": hw.motors.resistance_ohm, "torque_constant": hw.motors.torque_constant_n_m_per_a,
-                    "back_emf_constant": hw.motors.back_emf_v_s_per_rad,
-                    "coulomb_friction": hw.motors.coulomb_friction_n_m,
-                    "viscous_friction": hw.motors.viscous_friction_n_m_s_per_rad}
+                    "back_emf_constant": hw.motors.back_emf_v_s_per_rad}
+    anchor_friction = {"coulomb_friction": hw.motors.coulomb_friction_n_m,  # per joint 1, 2, 3
+                       "viscous_friction": hw.motors.viscous_friction_n_m_s_per_rad,
+                       "static_friction": hw.motors.static_friction_n_m}
     assert t.motors is not None and t.params is not None
-    for m in t.motors:
+    assert {"coulomb_friction", "viscous_friction", "static_friction"} <= have  # the motor model's fields
+    for i, m in enumerate(t.motors):
         for f in ("resistance", "torque_constant", "back_emf_constant"):
             assert _in_band(getattr(m, f) / anchor_motor[f] - 1.0, p.motor_constants_fraction), f
         for f in FRICTION_FIELDS:
-            if f in have and f in anchor_motor:
-                assert _in_band(getattr(m, f) / anchor_motor[f] - 1.0, p.friction_fraction), f
+            assert _in_band(getattr(m, f) / anchor_friction[f][i % 3] - 1.0, p.friction_fraction), (i, f)
         assert m.gear_ratio == hw.motors.gear_ratio
     for i, h in enumerate(t.hall):
         s = hw.hall.sensors[i // 3][i % 3]
@@ -250,21 +251,17 @@ def test_a_bad_seed_is_a_usage_error_without_a_traceback(tmp_path: Path) -> None
         assert "Traceback" not in r.stderr
 
 
-def test_a_static_friction_field_is_perturbed_by_name_and_moves_nothing_else(cfg: RigConfig, monkeypatch) -> None:
-    """The breakaway field another branch adds to MotorParams: perturbed like the other friction
-    fields once it exists, and its arrival does not reshuffle the rest of the truth."""
+def test_a_motor_model_without_a_friction_field_leaves_the_rest_of_the_truth_as_drawn(cfg: RigConfig, monkeypatch) -> None:
+    """Friction fields are perturbed by name where MotorParams has them; the draw table does
+    not depend on which exist, so a field coming or going moves nothing else."""
     import sim_rig.truth as truth_mod
 
-    @dataclasses.dataclass(frozen=True)
-    class WithStatic(MotorParams):
-        static_friction: float = 0.4
-
-    before = RigTruth.from_config(cfg, 6).to_dict()
-    assert not any("static_friction" in k for k in before)
-    monkeypatch.setattr(truth_mod, "MotorParams", WithStatic)
-    t = RigTruth.from_config(cfg, 6)
-    band = cfg.wiring.emulation.perturbation.friction_fraction  # type: ignore[union-attr]
-    for m in t.motors:  # type: ignore[union-attr]
-        assert _in_band(m.static_friction / 0.4 - 1.0, band)
-    after = t.to_dict()
-    assert {k: v for k, v in after.items() if "static_friction" not in k} == before
+    full = RigTruth.from_config(cfg, 6).to_dict()
+    assert all(f"motor[{i}].static_friction_n_m" in full for i in range(6))
+    fields = truth_mod._motor_fields() - {"static_friction"}
+    monkeypatch.setattr(truth_mod, "_motor_fields", lambda: fields)
+    data = _data()
+    del data["wiring"]["emulation"]["hardware"]["motors"]["static_friction_n_m"]
+    without = RigTruth.from_config(validate_config(data, source="no breakaway"), 6).to_dict()
+    assert not any("static_friction" in k for k in without)
+    assert without == {k: v for k, v in full.items() if "static_friction" not in k}
