@@ -59,7 +59,11 @@ def test_the_rig_plant_starts_at_rest_at_the_pose(cfg, params):
     assert isinstance(plant, RigPlant)
     rig = plant.rig
     assert np.allclose(rig.plant.midpoint(), CIRCLE_TOP, atol=1e-12)
-    assert np.allclose(rig.plant.joint_angles(), q, atol=1e-9)
+    # the true rig holds the beam at that midpoint with its own geometry (the truth's link and
+    # base errors, ~1 mm): its joints are at the true inverse kinematics, near the pose
+    q_true = np.concatenate(SlowSubsystem(rig.params).joint_angles(CIRCLE_TOP)).reshape(2, 3)
+    assert np.allclose(rig.plant.joint_angles(), q_true, atol=1e-9)
+    assert np.abs(np.asarray(rig.plant.joint_angles()) - q).max() < 0.02
     q0, _ = plant.reset()
     for _ in range(1000):  # 1 s unpowered (terminals at 0 V)
         qk, _ = plant.step(1e-3, np.zeros((2, 3)), [["brake"] * 3] * 2)
