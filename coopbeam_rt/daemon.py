@@ -178,6 +178,7 @@ class Daemon:
         self.params = system_params(cfg, "nominal")
         self.controller = factory.cooperative_controller(cfg, self.dt)  # the loop's dt (ClampedVFC)
         self.drive = factory.drive_model(cfg)
+        self._freeze_saturated = cfg.fatac.freeze_when_saturated and cfg.fatac.mode == "per_manipulator"
         # filter cut-offs at their design values, capped below Nyquist for slow (HIL) rates
         f_joint, f_vib = rate_limits.filter_cutoffs_hz(self.dt)
         self.estimator = Estimator(self.params, self.dt, joint_cutoff_hz=f_joint, vibration_cutoff_hz=f_vib)
@@ -626,6 +627,8 @@ class Daemon:
         tau = ctl.update(t, ql, None if self._prefused else est.joint_rate_rows, x_des, xd_des, xdd_des,
                          est.fusion.x[2], est.vdot, dt, prefused=self._prefused)
         duty = self.drive.duty_rows(tau, ctl.qd_des_rows)  # back-EMF fed forward on the reference
+        if self._freeze_saturated:  # anti-windup: a limited arm does not adapt on the next tick
+            ctl.bank.frozen[:] = self.drive.saturated
         if self._ramp_t0 is not None:
             k = max(0.0, 1.0 - (t - self._ramp_t0) / self.opts.ramp_s)
             duty = [[k * v for v in row] for row in duty]

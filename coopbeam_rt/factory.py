@@ -90,7 +90,7 @@ def drive_model(cfg: RigConfig):
                       viscous_friction=tuple(a.viscous_friction_n_m_s_per_rad),
                       friction_speed=a.friction_speed_rad_s,
                       breakaway_friction=tuple(a.static_friction_n_m),
-                      breakaway_speed=a.breakaway_speed_rad_s)
+                      breakaway_speed=a.breakaway_speed_rad_s, saturation=a.saturation)
 
 
 def cooperative_controller(cfg: RigConfig, dt: float | None = None):

@@ -380,6 +380,9 @@ class FatacConfig(_Section):
     # measured pose as far (docs/discrete-time.md section 8): the command acts over the next
     # period, not at the read. On by default: -7..-13 % x, y RMSE at 100-250 Hz, neutral at 1 kHz
     delay_compensation: bool = True
+    # anti-windup: an arm's weights do not adapt on the tick after its command was limited at
+    # duty_limit (the adaptation would learn from a wrench that was never applied)
+    freeze_when_saturated: bool = True
 
     @classmethod
     def _cross_checks(cls, data: Mapping[str, Any]) -> list[Problem]:
@@ -511,6 +514,9 @@ class ActuationConfig(_Section):
     # breakaway (static) friction: its excess over Coulomb is fed forward around reversals only
     static_friction_n_m: tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat] = (0.0, 0.0, 0.0)
     breakaway_speed_rad_s: PositiveFloat = 0.05  # w_s of the bump exp(-(w_ref / w_s)^2)
+    # a command beyond duty_limit: "scale" an arm's row by one factor (its direction kept; the
+    # default) or "clip" each joint (control/actuation.py)
+    saturation: Literal["scale", "clip"] = "scale"
 
 
 class RigConfig(_Section):

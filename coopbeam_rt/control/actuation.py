@@ -33,6 +33,13 @@ from tracking error (on the emulated rig: a 20 Hz stick-slip oscillation that gr
 saturation with the Section 6 gains, docs/sim-rig-plant.md). With tau_s = tau_c (or 0) the bump
 vanishes: plain Coulomb + viscous.
 
+Saturation (``saturation``): ``"scale"`` (default) divides an arm's whole duty row by its
+largest |duty| / duty_limit when one joint would exceed the limit, so the arm's command keeps
+its direction (per-joint clipping bends the wrench J^T u the FATAC asked for, and the
+adaptation then learns from a wrench that was never applied); ``"clip"`` clips each joint.
+``saturated`` reports, per arm, whether the last ``duty_rows`` call had to limit it (the
+daemon freezes that arm's adaptation on the next tick: anti-windup).
+
 ``torque_per_duty`` (= ``stall_torque``, N k_t V_s / R = 16.68 N m) is also the factor between
 the paper's hardware controller unit (a duty fraction) and N m: the rig's ``output_scale``.
 """
@@ -53,6 +60,25 @@ def _saturate(v: float, lim: float) -> float:
     return lim if v > lim else (-lim if v < -lim else v)
 
 
+SATURATION_MODES = ("scale", "clip")
+
+
+def _limit_row(row: list[float], lim: float, scale: bool) -> tuple[list[float], bool]:
+    """(the row within +-lim, whether it had to be limited). ``scale``: the whole row by one
+    factor (its direction kept); else per joint. NaN stays NaN (the monitor must see it)."""
+    m = 0.0
+    for v in row:
+        a = v if v >= 0.0 else -v
+        if a > m:
+            m = a
+    if not m > lim:  # also a NaN row: nothing to limit, NaN passes through
+        return row, False
+    if scale and m == m and m != math.inf:
+        k = lim / m
+        return [v * k for v in row], True
+    return [_saturate(v, lim) for v in row], True
+
+
 @dataclass(frozen=True)
 class DriveModel:
     resistance: float  # ohm
@@ -66,8 +92,12 @@ class DriveModel:
     friction_speed: float = FRICTION_SPEED  # rad/s, w_0 of tanh(w_ref / w_0)
     breakaway_friction: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N m, tau_s; <= tau_c: no bump
     breakaway_speed: float = FRICTION_SPEED  # rad/s, w_s of the bump exp(-(w_ref / w_s)^2)
+    saturation: str = "scale"  # "scale": an arm's row by one factor (direction kept); "clip": per joint
 
     def __post_init__(self) -> None:
+        if self.saturation not in SATURATION_MODES:
+            raise ValueError(f"DriveModel.saturation must be one of {SATURATION_MODES}, got {self.saturation!r}")
+        object.__setattr__(self, "_sat", [False, False])  # per arm, the last duty_rows call
         for name in ("coulomb_friction", "viscous_friction", "breakaway_friction"):
             vals = tuple(float(v) for v in getattr(self, name))
             if len(vals) != 3 or min(vals) < 0.0:
@@ -99,7 +129,18 @@ class DriveModel:
             torque = torque + self.friction_torque(speed)
         v = torque * (self.resistance / (n * self.torque_constant)) + speed * (self.back_emf_constant * n)
         out = np.divide(v, self.supply_voltage, out=out)
+        if self.saturation == "scale" and out.ndim:
+            # per row (the last axis is an arm's joints): one factor where the largest exceeds
+            peak = np.max(np.abs(out), axis=-1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                k = np.where(peak > self.duty_limit, self.duty_limit / peak, 1.0)
+            np.multiply(out, np.where(np.isfinite(k), k, 1.0), out=out)
         return np.clip(out, -self.duty_limit, self.duty_limit, out=out)
+
+    @property
+    def saturated(self) -> list[bool]:
+        """Per arm: did the last :meth:`duty_rows` call have to limit its command?"""
+        return list(self._sat)
 
     def duty_rows(self, torque: list, speed: list) -> list[list[float]]:
         """:meth:`duty` for the loop: rows of floats in (per arm 3 torques, 3 reference
@@ -110,12 +151,22 @@ class DriveModel:
         b = self.back_emf_constant * n / self.supply_voltage
         lim = self.duty_limit
         if not self.has_friction:
-            return [[_saturate(a * t + b * w, lim) for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
-        tc, bv, ex = self.coulomb_friction, self.viscous_friction, self._excess
-        iw0, iws = 1.0 / self.friction_speed, 1.0 / self.breakaway_speed
-        tanh, exp = math.tanh, math.exp
-        return [[_saturate(a * (t + (c + x * exp(-(w * iws) ** 2)) * tanh(w * iw0) + d * w) + b * w, lim)
-                 for t, w, c, d, x in zip(tr, wr, tc, bv, ex)] for tr, wr in zip(torque, speed)]
+            raw = [[a * t + b * w for t, w in zip(tr, wr)] for tr, wr in zip(torque, speed)]
+        else:
+            tc, bv, ex = self.coulomb_friction, self.viscous_friction, self._excess
+            iw0, iws = 1.0 / self.friction_speed, 1.0 / self.breakaway_speed
+            tanh, exp = math.tanh, math.exp
+            raw = [[a * (t + (c + x * exp(-(w * iws) ** 2)) * tanh(w * iw0) + d * w) + b * w
+                    for t, w, c, d, x in zip(tr, wr, tc, bv, ex)] for tr, wr in zip(torque, speed)]
+        scale = self.saturation == "scale"
+        out = []
+        sat = self._sat
+        for i, row in enumerate(raw):
+            r, hit = _limit_row(row, lim, scale)
+            out.append(r)
+            if i < 2:
+                sat[i] = hit
+        return out
 
     @property
     def back_emf_damping(self) -> float:

@@ -47,6 +47,9 @@ class FatacBank:
             and _diagonal(f.lam) and _diagonal(f.kd) for f in self.fatacs)
         self._u = np.zeros((n, 3))  # the per-arm fallback's outputs
         self.weight_norms = [0.0] * n  # after the last step's update (the safety monitor's input)
+        #: per arm: skip this arm's weight update in the next steps (anti-windup: the caller sets
+        #: it while the arm's command is saturated)
+        self.frozen = [False] * n
         self.u_rows: list[list[float]] = [[0.0] * 3 for _ in range(n)]  # ``u`` as floats
         if not self.stacked:
             return
@@ -93,7 +96,7 @@ class FatacBank:
             for i, f in enumerate(self.fatacs):
                 self._u[i] = f.step(t, np.asarray(x[i], float), np.asarray(xd[i], float),
                                    np.asarray(x_des[i], float), np.asarray(xd_des[i], float),
-                                   np.asarray(xdd_des[i], float), dt, adapt=adapt)
+                                   np.asarray(xdd_des[i], float), dt, adapt=adapt and not self.frozen[i])
                 self.weight_norms[i] = f.weight_norm()
             self.u_rows = self._u.tolist()
             return self.u_rows
@@ -106,8 +109,9 @@ class FatacBank:
             le0, le1, le2 = lam[0] * e0, lam[1] * e1, lam[2] * e2
             s0, s1, s2 = d0 + le0, d1 + le1, d2 + le2
             s_rows.append((s0, s1, s2))
+            h = 0.0 if self.frozen[i] else dt  # a frozen arm's update is zero (s dt rides on W')
             rows.append([gddi[0] - lam[0] * d0, gddi[1] - lam[1] * d1, gddi[2] - lam[2] * d2,
-                         gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0, s0 * dt, s1 * dt, s2 * dt])
+                         gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0, s0 * h, s1 * h, s2 * h])
         self._rows[...] = rows
         z = self.basis.evaluate(t, self._z)
         np.multiply(self._psi3, z, out=self._phi3)
