@@ -109,3 +109,42 @@ def test_a_negative_friction_is_a_config_error(tmp_path):
     bad.write_text(src.replace("coulomb_friction_n_m: [1.6, 1.6, 0.8]", "coulomb_friction_n_m: [1.6, -1.6, 0.8]"))
     with pytest.raises(Exception, match="coulomb_friction_n_m"):
         load_config(bad)
+
+
+# --- saturation: the arm's command keeps its direction (anti-windup, issue 10/12) -------------
+
+
+def _raw_duty(drive: DriveModel, tau: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """The unsaturated duty of the same law (a drive with no limit)."""
+    return dataclasses.replace(drive, duty_limit=1.0e9).duty(tau, speed)
+
+
+@pytest.mark.parametrize("drive", [DRIVE, FRICTION], ids=["plain", "friction"])
+def test_a_saturated_arm_is_scaled_as_a_whole_and_keeps_its_direction(drive):
+    """One joint beyond duty_limit: the arm's three duties are divided by one factor (the
+    largest |duty| lands exactly on 0.95, the ratios between joints stay), the other arm is
+    untouched, and ``saturated`` says which arm was limited."""
+    tau = np.array([[30.0, -4.0, 1.0], [2.0, -1.0, 0.5]])  # arm 1 joint 1 beyond the stall torque
+    speed = np.array([[0.5, -0.2, 0.1], [0.1, 0.0, -0.3]])
+    raw = _raw_duty(drive, tau, speed)
+    out = np.array(drive.duty_rows(tau.tolist(), speed.tolist()))
+    assert drive.saturated == [True, False]
+    assert math.isclose(np.abs(out[0]).max(), 0.95, rel_tol=1e-12)
+    np.testing.assert_allclose(out[0] / np.abs(out[0]).max(), raw[0] / np.abs(raw[0]).max(), rtol=1e-12)
+    np.testing.assert_allclose(out[1], raw[1], rtol=1e-14)
+    np.testing.assert_allclose(drive.duty(tau, speed), out, rtol=1e-13)
+    # the wrong law (per-joint clipping) bends the direction: this test tells them apart
+    clipped = np.array(dataclasses.replace(drive, saturation="clip").duty_rows(tau.tolist(), speed.tolist()))
+    assert not np.allclose(clipped[0] / np.abs(clipped[0]).max(), raw[0] / np.abs(raw[0]).max(), rtol=1e-3)
+
+
+def test_saturated_is_cleared_when_nothing_exceeds():
+    DRIVE.duty_rows([[40.0, 0.0, 0.0], [0.0] * 3], [[0.0] * 3] * 2)
+    assert DRIVE.saturated == [True, False]
+    DRIVE.duty_rows([[1.0, 0.0, 0.0], [0.0] * 3], [[0.0] * 3] * 2)
+    assert DRIVE.saturated == [False, False]
+
+
+def test_an_unknown_saturation_mode_is_refused():
+    with pytest.raises(ValueError, match="saturation"):
+        dataclasses.replace(DRIVE, saturation="wrap")

@@ -94,3 +94,27 @@ def test_different_bases_fall_back_too():
 def test_an_empty_bank_is_refused():
     with pytest.raises(ValueError, match="at least one"):
         FatacBank([])
+
+
+def test_a_frozen_arm_does_not_adapt_and_the_other_does():
+    """Anti-windup (the daemon freezes an arm whose command saturated): a frozen arm's weights
+    stay exactly as they were while its output still follows the law; the other arm's weights
+    move as an unfrozen reference's do."""
+    gains = _two_arms()
+    bank = FatacBank([Fatac(g) for g in gains])
+    ref = Fatac(gains[1])
+    _max_deviation(bank, [Fatac(g) for g in gains], steps=20)  # some weights first
+    ref.weights[:] = bank.fatacs[1].weights
+    w0 = bank.fatacs[0].weights.copy()
+    bank.frozen[0] = True
+    rng = np.random.default_rng(9)
+    for k in range(50):
+        sig = rng.normal(size=(5, 2, 3)) * 0.1
+        u = bank.step(0.02 + k * DT, *[sig[j].tolist() for j in range(5)], DT)
+        u_ref = ref.step(0.02 + k * DT, *[sig[j, 1] for j in range(5)], DT)
+        np.testing.assert_allclose(u[1], u_ref, rtol=1e-10, atol=1e-12)
+    assert np.array_equal(bank.fatacs[0].weights, w0)
+    assert not np.array_equal(bank.fatacs[1].weights, w0)
+    bank.frozen[0] = False
+    bank.step(0.1, *[sig[j].tolist() for j in range(5)], DT)
+    assert not np.array_equal(bank.fatacs[0].weights, w0), "unfrozen, the arm adapts again"

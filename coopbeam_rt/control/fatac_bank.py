@@ -127,9 +127,11 @@ class FatacBank:
             # W_i -= (s_i dt) outer (phi_i Gamma_i): dt rides on s, so Gamma is read live
             np.multiply(self._phi, self._gamma, out=self._gphi2)
             if self._any_sigma:
-                if dt != self._decay_for:
-                    np.subtract(1.0, self._sigma * dt, out=self._decay.reshape(n))
-                    self._decay_for = dt
+                frozen = self.frozen
+                key = (dt, *frozen)
+                if key != self._decay_for:  # a frozen arm's leakage stops too: no update at all
+                    np.subtract(1.0, self._sigma * dt * [0.0 if f else 1.0 for f in frozen], out=self._decay.reshape(n))
+                    self._decay_for = key
                 np.multiply(self.weights, self._decay, out=self.weights)
             np.multiply(self._s, self._gphi, out=self._dw)
             np.subtract(self.weights, self._dw, out=self.weights)
