@@ -1,0 +1,61 @@
+"""The HIL target of the ``hil`` tests and how the suite starts its own emulator (fixtures in
+conftest.py)."""
+
+from __future__ import annotations
+
+import re
+import selectors
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from hal.emulator_control import ControlClient
+
+ROOT = Path(__file__).resolve().parents[2]
+RIG = ROOT / "config" / "rig.yaml"
+
+
+@dataclass
+class HilTarget:
+    """Where the hil tests point: ``daq`` for ``--daq``; ``control`` is the emulator's control
+    channel (None on a real rig's NI server); ``self_started``: the suite owns it."""
+
+    daq: str
+    config: Path
+    self_started: bool
+    control: Optional[ControlClient]
+    process: Optional[subprocess.Popen] = None
+
+    @property
+    def address(self) -> str:
+        return self.daq.removeprefix("grpc://")
+
+
+def start_emulator(config: Path) -> tuple[subprocess.Popen, int]:
+    cmd = [sys.executable, "-m", "coopbeam_rt.cli", "emulator", "serve", "--config", str(config), "--port", "0"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdin=subprocess.DEVNULL)
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    if not sel.select(timeout=60):
+        p.kill()
+        raise RuntimeError("the emulator did not start within 60 s")
+    line = p.stdout.readline()
+    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
+    if m is None:
+        p.kill()
+        raise RuntimeError(f"unexpected first line {line!r}; stderr: {p.stderr.read()}")
+    return p, int(m.group(1))
+
+
+def control_or_none(address: str) -> Optional[ControlClient]:
+    """The emulator's control channel if the server speaks it (a real NI server does not)."""
+    ctl = ControlClient(address, timeout_s=2.0)
+    try:
+        ctl.call("ping")
+    except Exception:  # noqa: BLE001 - grpc.RpcError (UNIMPLEMENTED on a real NI server, or down)
+        ctl.close()
+        return None
+    return ctl

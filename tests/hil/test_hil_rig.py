@@ -1,0 +1,155 @@
+"""Hardware-in-the-loop, as its users run it: ``pytest -m hil`` (DESIGN: the suite a user points
+at a rig). The ni backend through the unmodified ``nidaqmx`` over NI's gRPC protocol, against
+the emulator this suite starts in another process (real time, the rig plant at rest) or against
+``--daq``.
+
+Checks that move nothing come first; the closed-loop runs (``motion``) drive the arms, and
+against a ``--daq`` the suite did not start they run only with ``--hil-allow-motion``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hil_target import ROOT, HilTarget
+
+from coopbeam_rt.configuration import load_config
+from hal.backends.ni import NiIO
+from hal.base import State
+
+
+pytestmark = pytest.mark.hil
+
+#: the paper's hardware RMSE (Table 6): x, y in m, theta in rad
+TABLE6 = (6.108e-3, 7.392e-3, 1.510e-2)
+
+
+def _io(hil: HilTarget) -> NiIO:
+    return NiIO(load_config(hil.config), daq=hil.daq).configure()
+
+
+def _run(hil: HilTarget, tmp_path: Path, *args: str, timeout: float = 120.0) -> tuple[int, dict, str]:
+    """``coopbeam-rt run`` on the target as an operator starts it (its own process, defaults:
+    the config's trajectory, 100 Hz on ni); (exit code, summary, stderr)."""
+    cmd = [sys.executable, "-m", "coopbeam_rt.cli", "run", "--config", str(hil.config), "--backend", "ni",
+           "--daq", hil.daq, "--telemetry", "off", "--out", str(tmp_path / "runs"),
+           "--state-dir", str(tmp_path / "state"), *args]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    try:
+        summary = json.loads(p.stdout)
+    except json.JSONDecodeError:
+        summary = {}
+    return p.returncode, summary, p.stderr
+
+
+# --- checks that move nothing ---------------------------------------------------------------------
+
+
+def test_the_rig_reads_plausible_and_its_outputs_are_safe(hil: HilTarget) -> None:
+    """Every Hall sensor inside its valid band, supply present, e-stop released, no limit
+    tripped, each joint inside its limit switches; outputs at their safe levels, and on the
+    emulator every motor voltage 0."""
+    cfg = load_config(hil.config)
+    io = _io(hil)
+    try:
+        f = io.read()
+        assert not f.hall_fault.any(), f"Hall sensors in their diagnostic zone: {f.hall_fault.tolist()}"
+        assert not f.estop, "e-stop pressed or its wire broken"
+        assert not f.limits.any(), f"limits tripped: {f.limits.tolist()}"
+        assert np.all(np.isfinite(f.q))
+        trip = np.asarray(cfg.wiring.calibration.limits.trip_rad)  # (2, 3, [min, max])
+        assert np.all((f.q > trip[..., 0]) & (f.q < trip[..., 1])), (f.q.tolist(), trip.tolist())
+        assert io.state is not State.ACTIVE
+        if hil.control is not None:
+            st = hil.control.state(after_ticks=2)
+            assert st["motor_voltage_v"] == [[0.0] * 3, [0.0] * 3]
+    finally:
+        io.close()
+
+
+def test_the_arms_stay_at_rest_with_safe_outputs(hil: HilTarget) -> None:
+    """Nobody drives them: the gear train holds the arms against gravity (what lets an operator
+    start the emulator or power the rig, wait, and start the daemon later). Two reads 2 s
+    apart agree to within the sensors' noise (a falling joint moves tens of mrad in 2 s)."""
+    io = _io(hil)
+    try:
+        q0 = np.mean([io.read().q.copy() for _ in range(20)], axis=0)
+        time.sleep(2.0)
+        q1 = np.mean([io.read().q.copy() for _ in range(20)], axis=0)
+    finally:
+        io.close()
+    assert np.max(np.abs(q1 - q0)) < 3e-3, (q1 - q0).tolist()
+    if hil.control is not None:
+        st = hil.control.state()
+        assert st["error"] is None
+
+
+def test_io_latency_runs_against_the_target(hil: HilTarget) -> None:
+    """The operator's latency check (no motion: outputs safe) answers with its numbers."""
+    p = subprocess.run([sys.executable, "-m", "coopbeam_rt.cli", "io", "latency", "--config", str(hil.config),
+                        "--backend", "ni", "--daq", hil.daq, "--rounds", "100", "--json"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    text = json.dumps(out)
+    assert "median" in text or "p50" in text, out
+
+
+# --- closed loop (the arms move) ------------------------------------------------------------------
+
+
+@pytest.mark.hil_motion
+def test_the_circle_closed_loop_at_100_hz_within_table_6(motion: HilTarget, tmp_path: Path) -> None:
+    """The main job on the HIL path: the config's circle at the ni default rate (100 Hz), ends
+    STOPPED with no fault; the estimate's RMSE, and on the emulator the truth's, within the
+    paper's hardware Table 6."""
+    code, s, err = _run(motion, tmp_path)
+    assert code == 0, (s.get("faults"), s.get("refused"), err[-2000:])
+    assert s["final_state"] == "STOPPED" and s["faults"] == []
+    assert s["rate_hz"] == 100.0
+    est = (s["rmse_x_m"], s["rmse_y_m"], s["rmse_theta_rad"])
+    assert all(math.isfinite(v) and v <= b for v, b in zip(est, TABLE6)), est
+    if motion.control is not None:
+        true = s["rmse_true_m_m_rad"]
+        assert all(v <= b for v, b in zip(true, TABLE6)), true
+        st = motion.control.state(after_ticks=2)
+        assert st["motor_voltage_v"] == [[0.0] * 3, [0.0] * 3], "outputs safe after the run"
+
+
+@pytest.mark.hil_motion
+def test_sigterm_mid_run_stops_safely(motion: HilTarget, tmp_path: Path) -> None:
+    """An operator's stop (systemctl stop: SIGTERM) in the middle of the circle: the controlled
+    ramp-down, exit 0, every motor at 0 V on the emulator afterwards."""
+    cmd = [sys.executable, "-m", "coopbeam_rt.cli", "run", "--config", str(motion.config), "--backend", "ni",
+           "--daq", motion.daq, "--telemetry", "off", "--out", str(tmp_path / "runs"),
+           "--state-dir", str(tmp_path / "state"), "--duration", "30"]
+    from notify_receiver import Receiver
+
+    notify = tmp_path / "notify.sock"
+    rx = Receiver(notify)
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdin=subprocess.DEVNULL, env={**os.environ, "NOTIFY_SOCKET": str(notify)})
+    try:
+        assert rx.wait_for("STATUS=RUNNING", timeout_s=60), rx.messages
+        time.sleep(1.0)
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        rx.close()
+    assert p.returncode == 0, err[-2000:]
+    s = json.loads(out)
+    assert s["final_state"] == "STOPPED" and s["faults"] == []
+    if motion.control is not None:
+        st = motion.control.state(after_ticks=2)
+        assert st["motor_voltage_v"] == [[0.0] * 3, [0.0] * 3]
