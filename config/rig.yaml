@@ -119,7 +119,7 @@ fatac:
   manipulators:
     - period_s: 20.0  # Table 4: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [112.0, 112.0, 28.0]  # Table 4: diag(28 28 28); x, y 4x (stiffness K_d Lambda 16.68 = 2055 N/m, 3360 N/m with arm 2: ~3 N of joint friction -> ~1 mm), theta as Table 4; kept with the gears' stiction: 5.36x tracked better in the demo but the lockstep test loop goes unstable between 4.5x and 4.8x (docs/rig-control.md)
+      lambda: [112.0, 112.0, 14.0]  # Table 4: diag(28 28 28); x, y 4x (stiffness K_d Lambda 16.68 = 2055 N/m; 5.36x tracked better in the demo but the lockstep test loop goes unstable between 4.5x and 4.8x); theta 14, half of Table 4: with theta K_d 0.1 the least delay-sensitive on the honest emulator at 100 Hz HIL (docs/rig-control.md)
       kd: [1.1, 1.1, 0.1]  # Table 4: diag(1.1 1.1 1.1); x, y as Table 4; theta 0.1: with the gear train's stiction, 0.2 limit-cycles at ~12 Hz through joint 3's backlash at 100 Hz HIL (docs/rig-control.md, issue 10)
       q_m: 1000.0  # Table 4: Q_M = 1000 I (kept: effectively no M adaptation; v' carries Lambda e' noise, and E[s v'] != 0 drifts M^ -- q_m = 1 diverges)
       q_c: 1.0  # Table 4: Q_C = 1000 I (no adaptation within 2 s); 1.0 learns the velocity-proportional loads (friction, back-EMF residue) within the run; 0.2 (the exact emulator's value) winds up through stick-slip on the honest emulator at 100 Hz
@@ -129,7 +129,7 @@ fatac:
       output_scale: [16.68, 16.68, 16.68]  # our derivation (above): paper unit = duty; N k_t V_s / R per unit
     - period_s: 20.0  # Table 5: T = 20 s
       n_basis: 10  # Section 6: "number of basis functions is set as 10"
-      lambda: [108.0, 112.0, 28.0]  # Table 5: diag(27 28 28); x, y 4x, theta as Table 5
+      lambda: [108.0, 112.0, 14.0]  # Table 5: diag(27 28 28); x, y 4x, theta 14 (half of Table 5, as arm 1)
       kd: [0.7, 0.7, 0.1]  # Table 5: diag(0.7 0.7 3.7); x, y as Table 5; theta 0.1 (3.7 limit-cycles; 0.2 too with stiction at 100 Hz, see arm 1)
       q_m: 1000.0  # Table 5: Q_M = 1000 I (kept, as arm 1)
       q_c: 1.0  # Table 5: Q_C = 1000 I; 1.0 as arm 1

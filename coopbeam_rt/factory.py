@@ -31,7 +31,7 @@ def fatac_gains(g: FatacGainsConfig) -> FatacGains:
     return FatacGains(
         lam=np.array(g.lambda_, dtype=float), kd=np.array(g.kd, dtype=float),
         q_m=g.q_m, q_c=g.q_c, q_g=g.q_g, n_basis=g.n_basis, period=g.period_s,
-        sigma_mod=g.sigma_mod, output_scale=tuple(g.output_scale),
+        sigma_mod=g.sigma_mod, output_scale=tuple(g.output_scale), dead_zone=tuple(g.dead_zone),
     )
 
 

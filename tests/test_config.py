@@ -102,11 +102,12 @@ def test_rig_loads_with_section6_values() -> None:
     assert cfg.fatac.mode == "per_manipulator" and cfg.fatac.combined is None
     m1, m2 = cfg.fatac.manipulators  # type: ignore[misc]
     # Tables 4-5 in the paper's output unit (duty), retuned for the emulated rig in
-    # docs/rig-control.md: x/y Lambda x4, theta K_d 0.2, Q per block; output_scale = duty -> N m
-    assert m1.lambda_ == diag(112, 112, 28) and m1.kd == diag(1.1, 1.1, 0.2)
-    assert m2.lambda_ == diag(108, 112, 28) and m2.kd == diag(0.7, 0.7, 0.2)
+    # docs/rig-control.md: x/y Lambda x4, theta Lambda 14 and K_d 0.1 (stiction at 100 Hz HIL),
+    # Q per block; output_scale = duty -> N m
+    assert m1.lambda_ == diag(112, 112, 14) and m1.kd == diag(1.1, 1.1, 0.1)
+    assert m2.lambda_ == diag(108, 112, 14) and m2.kd == diag(0.7, 0.7, 0.1)
     for m in (m1, m2):
-        assert (m.q_m, m.q_c, m.q_g) == (1000.0, 0.2, 1.0)
+        assert (m.q_m, m.q_c, m.q_g) == (1000.0, 1.0, 3.0)
         assert m.output_scale == pytest.approx((16.68,) * 3, rel=1e-3)
     assert (cfg.vfc.lambda_, cfg.vfc.gain, cfg.vfc.sigma) == (50.0, 3.0, -0.5)
     assert cfg.simulation.duration_s == 2.0

@@ -78,9 +78,10 @@ def test_first_x_d_is_the_measured_pose_not_the_trajectory_start(run):
     assert t[0] == 0.0
     np.testing.assert_allclose(x[0], start, atol=1e-12)
     np.testing.assert_allclose(xd[0], 0.0, atol=1e-12)  # at rest
-    # the measured pose is where the emulator was parked (sensor calibration: a few mm), which is
-    # well away from the circle's start: the approach has something to do
-    np.testing.assert_allclose(start, PARKED, atol=6e-3)
+    # the measured pose is where the emulator was parked, to within the provisional calibration's
+    # error on the honest emulator (each Hall offset ~1 degree off: theta sums three of them),
+    # which is well away from the circle's start: the approach has something to do
+    np.testing.assert_allclose(start, PARKED, atol=0.03)
     assert np.abs(start - circle_start(d))[:2].min() > 0.02
 
 

@@ -179,12 +179,15 @@ def test_printed_update_sign_does_worse(cfg, chosen) -> None:
 
 def test_literal_per_arm_feedback_fights_through_the_clamp(cfg, chosen) -> None:
     """Each FATAC on its own arm's FK: the two disagree by the sensors' errors and wind the
-    internal wrench up: the drives saturate and the pose leaves Table 6 (which axis first
-    depends on the chaotic details; measured 9.1 / 4.6 mm / 7.3 mrad, 40 % saturation)."""
+    internal wrench up until the drives saturate. With per-joint clipping that left Table 6
+    (9.1 / 4.6 mm / 7.3 mrad, 40 % saturation); the direction-keeping saturation (actuation
+    ``saturation: scale``) now contains it, but the fight still shows: the drives saturate
+    (measured 4.3 % of the samples against the fused feedback's 0 %) and x and theta are worse
+    (4.05 mm / 3.49 mrad against 3.48 / 1.86)."""
     literal = run_rig(cfg, feedback="per_arm")
-    assert np.any(literal["rmse"] > TABLE6), _fmt(literal)
-    assert np.all(literal["rmse"] > chosen["rmse"]), (_fmt(literal), _fmt(chosen))
-    assert literal["saturation"] > 0.05, _fmt(literal)
+    assert literal["saturation"] > 0.02 and chosen["saturation"] < 0.005, (_fmt(literal), _fmt(chosen))
+    assert literal["rmse"][0] > chosen["rmse"][0] and literal["rmse"][2] > 1.5 * chosen["rmse"][2], (
+        _fmt(literal), _fmt(chosen))
 
 
 # --- unit checks of the pieces -------------------------------------------------------------

@@ -360,6 +360,10 @@ class FatacGains(_Section):
     q_c: PositiveFloat
     q_g: PositiveFloat
     sigma_mod: NonNegativeFloat = 0.0  # sigma-modification leakage; 0 = off (the paper's law)
+    # dead zone of the update laws per task axis, in the units of s = e' + Lambda e (m/s, m/s,
+    # rad/s): an axis with |s| below it does not adapt (noise and the stiction band do not drive
+    # the weights); 0 = off (the paper's law)
+    dead_zone: Annotated[tuple[NonNegativeFloat, NonNegativeFloat, NonNegativeFloat], _exactly(3, "numbers, one per task axis")] = (0.0, 0.0, 0.0)
     weight_norm_limit: Optional[PositiveFloat] = None  # safety bound on |W|; None = off
     # the controller computes in the gains' own unit and multiplies its output by this per task
     # axis to get N, N, N m (Tables 4-5 were tuned for a controller whose output was not SI)

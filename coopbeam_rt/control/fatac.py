@@ -16,7 +16,10 @@ W' = -(s outer phi) Gamma, Gamma = diag(1/q per block): one matrix-vector produc
 rank-1 update per tick, which is what ``step`` computes.
 
 An optional sigma-modification (leakage -sigma_mod W, Ioannou) bounds the weights under
-unmodelled dynamics or noise; it is off (0) for the paper reproduction.
+unmodelled dynamics or noise; it is off (0) for the paper reproduction. An optional dead zone
+per task axis (``dead_zone``, in the units of s) stops an axis's update while |s_i| is below it
+(Peterson & Narendra's dead zone): V' = -s^T K_d s still holds outside it, and inside it the
+weights are constant, so the sensing noise and the stick band of dry friction do not drive them.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ class FatacGains:
     period: float = 20.0
     sigma_mod: float = 0.0
     output_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # gain unit -> N, N, N m
+    dead_zone: tuple[float, float, float] = (0.0, 0.0, 0.0)  # per axis, |s| below: no update
 
 
 class Fatac:
@@ -155,7 +159,9 @@ class Fatac:
             np.multiply(self._phi, self._gamma_dt, out=self._gphi)
             if self.gains.sigma_mod:
                 self.weights *= 1.0 - self.gains.sigma_mod * dt
-            self.weights -= np.multiply.outer(s, self._gphi, out=self._dw)
+            dz = self.gains.dead_zone
+            s_upd = s if not any(dz) else np.where(np.abs(s) > np.asarray(dz), s, 0.0)
+            self.weights -= np.multiply.outer(s_upd, self._gphi, out=self._dw)
         return u
 
     def lyapunov_weight_term(self, w_true: np.ndarray) -> float:

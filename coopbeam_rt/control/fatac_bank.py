@@ -63,6 +63,7 @@ class FatacBank:
         self._lam = [[float(v) for v in np.diag(f.lam)] for f in self.fatacs]
         self._kd = [[float(v) for v in np.diag(f.kd)] for f in self.fatacs]
         self._scale = [[float(v) for v in f.gains.output_scale] for f in self.fatacs]
+        self._dz = [[float(v) for v in f.gains.dead_zone] for f in self.fatacs]
         self._sigma = np.array([float(f.gains.sigma_mod) for f in self.fatacs])
         self._any_sigma = bool(np.any(self._sigma))
         self._gamma = np.stack([f.gamma for f in self.fatacs])  # (n, 7b)
@@ -110,8 +111,11 @@ class FatacBank:
             s0, s1, s2 = d0 + le0, d1 + le1, d2 + le2
             s_rows.append((s0, s1, s2))
             h = 0.0 if self.frozen[i] else dt  # a frozen arm's update is zero (s dt rides on W')
+            dz = self._dz[i]  # the dead zone: an axis with |s| inside it does not adapt
             rows.append([gddi[0] - lam[0] * d0, gddi[1] - lam[1] * d1, gddi[2] - lam[2] * d2,
-                         gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0, s0 * h, s1 * h, s2 * h])
+                         gdi[0] - le0, gdi[1] - le1, gdi[2] - le2, 1.0,
+                         s0 * h if abs(s0) > dz[0] else 0.0, s1 * h if abs(s1) > dz[1] else 0.0,
+                         s2 * h if abs(s2) > dz[2] else 0.0])
         self._rows[...] = rows
         z = self.basis.evaluate(t, self._z)
         np.multiply(self._psi3, z, out=self._phi3)

@@ -14,10 +14,11 @@ pytestmark = pytest.mark.hil  # the ni backend over gRPC against emulated DAQ se
 
 
 def _ni_run(tmp_path, cfg, port: int) -> tuple[Daemon, dict]:
-    """A short hold at 50 Hz (the stuck monitor trips after ~100 ticks of a held plant that
-    does not move: this run has ~35)."""
+    """A short hold at 100 Hz, the ni default (the stuck monitor trips after ~100 ticks of a held
+    plant that does not move: this run has ~50; 50 Hz is below the gains' discrete-time limits
+    and refused at configure)."""
     d = Daemon(RunOptions(CONFIG, backend="ni", daq=f"grpc://127.0.0.1:{port}", clock="wall", trajectory="hold",
-                          rate_hz=50.0, duration=0.3, approach_s=0.2, telemetry="off", realtime=False,
+                          rate_hz=100.0, duration=0.3, approach_s=0.2, telemetry="off", realtime=False,
                           out_dir=tmp_path), cfg)
     return d, d.run()
 
@@ -35,7 +36,7 @@ def test_a_hil_run_is_scored_over_the_control_channel(tmp_path, cfg, held_server
     start = np.array(d.trajectory.inner.sample_rows(0.0)[0])
     np.testing.assert_allclose(s["rmse_true_m_m_rad"], np.abs(held - start), rtol=1e-6, atol=1e-12)
     # scored on the emulator's grid (1 kHz, less where it slipped on a busy host: max_gap_s),
-    # not on the loop's 50 Hz ticks
+    # not on the loop's 100 Hz ticks
     span = d.metrics.last_t - d.metrics.track_from_s
     assert d.metrics.tracked < s["rmse_true_samples"] <= span / cfg.simulation.dt_s + 2
     assert cfg.simulation.dt_s * 0.5 < s["rmse_true_max_gap_s"] < span
