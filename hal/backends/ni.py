@@ -48,6 +48,26 @@ waits for (the read phase only); on the local driver a write is ~tens of us eith
 ``wait_posted()`` waits for the posted writes without raising (for whoever looks at the
 outputs from elsewhere right after a write: tests, tools).
 
+``di_read="posted"`` (default; with posted writes only): the DI lines (e-stop on PFI0, the min
+limit switches on PFI1-3) are read by a DI read issued right after the writes of tick k, posted
+with them (as hm2_eth queues its reads), and that is what ``read()`` of tick k+1 returns for
+the DI lines; ``read()`` itself waits only for the AI reads (the control feedback, always
+fresh). The round's calls are unchanged (one per device and kind); what the loop waits for per
+tick is 2 RPCs instead of 4 (the posted ones complete while it sleeps; the next round waits for
+them before its AI reads go out, so nothing shares the read phase). A posted DI read is used
+once, by the next ``read()`` only, and never across ``activate()``, ``safe()`` (so every
+non-ACTIVE write), an error or a fault path: the first read after each of those reads its lines
+itself (beside the AI), as does every read with ``di_read="fresh"``; ``di_max_age_s`` bounds
+its age too (None: not bounded beyond that). Its failure is raised by the next call as a
+posted write's is (HalError with its DAQmx code, safe levels out).
+The trade-off: e-stop and limit monitoring sees lines up to one period old (10 ms at 100 Hz):
+a press is in the frame of the tick after next at the latest instead of the next. That is
+acceptable here because the e-stop also cuts the drivers' supply through the rig's safety
+relay in hardware (the software latch is a monitor of it, not the stop), and the limit
+switches' debounce is 2 ms against the loop's 10 ms period anyway; the Hall angles, the strain
+and the AI-threshold limits stay fresh. ``di_read="fresh"``: read() reads AI and DI together,
+the AI reads launched first.
+
 DaqErrors keep their code (``error_code``) and the base class turns them into a HalError after
 writing the safe levels to whichever device still answers. Over gRPC every call has a deadline
 (``rpc_timeout_s``) so a dead server faults the HAL instead of hanging the loop, and a task of
@@ -60,6 +80,7 @@ from __future__ import annotations
 import logging
 import re
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Optional
 
@@ -76,6 +97,7 @@ _GRPC_RE = re.compile(r"^grpc://(?P<host>\[[0-9A-Fa-f:.]+\]|[^:/\s]+):(?P<port>[
 
 CONCURRENCY = ("call", "device", "none")
 WRITES = ("confirmed", "posted")
+DI_READS = ("fresh", "posted")
 
 
 def parse_daq(daq: Optional[str]) -> Optional[str]:
@@ -264,7 +286,8 @@ class _Round:
         if self.concurrency == "none":
             return
         if self.concurrency == "call":  # every call on its own thread (posted writes: even device 0's)
-            want = max(sum(len(d.read_jobs) for d in self.devices), sum(len(d.write_jobs) for d in self.devices))
+            want = max(sum(len(d.read_jobs) for d in self.devices),
+                       sum(len(d.write_jobs) + (d.di_post_job is not None) for d in self.devices))
         else:
             want = len(self.devices)
         if self.pool is None or self.pool.size < want:
@@ -277,40 +300,46 @@ class _Round:
             d.settle()
 
     def launch(self, phase: str, posted: bool = False) -> None:
-        """Start every device's calls of ``phase`` ("read" / "write") at once; unless the writes
-        are ``posted``, device 0's first call (its chain, for "device") runs on the calling thread.
-        ``NiIO._device_round`` collects the results, device by device."""
+        """Start every device's calls of ``phase`` ("read" / "write") at once, after whatever
+        was still in flight (an earlier round's posted writes and DI reads) has finished: a
+        phase shares the wire with nothing else. The calls go out in kind order across the
+        devices: every AI read before any DI read (read phase), every write before the DI
+        reads posted with them (write phase). Unless the round is ``posted``, its last call
+        (device 0's chain, for "device") runs on the calling thread. ``NiIO._device_round``
+        collects the results, device by device."""
         self.drain()
         pool = self.pool
         if pool is None:
             posted = False
-        mine: list[_Job] = []
-        k = 0
+        first: list[_Job] = []  # AI reads / writes, every device's, device by device
+        then: list[_Job] = []  # DI reads (fresh, or posted with the writes)
+        mine: list[_Job] = []  # run on the calling thread, after the rest are on their way
         for i, d in enumerate(self.devices):
-            jobs = d.jobs(phase)
+            lead, trail = d.jobs(phase, posted)
             d.phase = phase
             d.posted = posted
-            if pool is None:
-                d.pending = [j.arm() for j in jobs]
-                mine.extend(d.pending)
-                continue
-            if self.concurrency == "device":
+            if self.concurrency == "device" and pool is not None:
                 if i == 0 and not posted:
-                    d.pending = [j.arm() for j in jobs]
+                    d.pending = [j.arm() for j in (*lead, *trail)]
                     mine.extend(d.pending)
-                elif jobs:
-                    chain = d.chain_job(phase).arm()
-                    d.pending = [chain]
-                    pool.submit(k, chain)
-                    k += 1
-                continue
-            d.pending = [j.arm() for j in jobs]
-            for j in d.pending:
-                if i == 0 and not mine and not posted:
-                    mine.append(j)
+                elif lead or trail:
+                    d.pending = [d.chain_job().arm()]
+                    first.extend(d.pending)
                 else:
-                    pool.submit(k, j)
-                    k += 1
+                    d.pending = []
+                continue
+            d.pending = [j.arm() for j in (*lead, *trail)]
+            first.extend(lead)
+            then.extend(trail)
+        order = first + then
+        if pool is None:
+            for j in order:
+                j.run()
+            return
+        if self.concurrency == "call" and not posted and order:
+            mine.append(order.pop())  # the last to go out: the calls before it are not held up
+        for k, j in enumerate(order):
+            pool.submit(k, j)
         for j in mine:
             j.run()
 
@@ -344,6 +373,13 @@ class _NiDevice(DeviceIO):
         self.phase: Optional[str] = None  # what the pending jobs are ("read" / "write")
         self.posted = False  # the pending jobs are posted writes (nobody waits for them)
         self.posted_exc: Optional[BaseException] = None  # a posted write's failure, for the next call
+        self.posted_exc_di = False  # ... and it was the posted DI read's
+        # the DI read posted with the writes (di_read="posted"): it reads into di_posted, and
+        # the next read() hands that to the frame instead of reading the lines itself
+        self.di_pending = False  # a posted DI read is among the pending calls
+        self.di_keep = False  # ... and its lines may serve the next read() (not dropped since)
+        self.di_ready = False  # di_posted holds a DI read for the next read() (used once)
+        self.di_t = 0.0  # time.monotonic() at which the posted DI read was issued
         n = d.name
         b = backend
         # the base class's preallocated arrays of this device: a round reads into / writes
@@ -427,10 +463,19 @@ class _NiDevice(DeviceIO):
         if self.do_writer is not None:
             writes.append((self._write_do, self._do_needed))
         writes.extend(((lambda k=k: self._write_co(k)), (lambda k=k: self._co_needed(k))) for k in range(len(self.co)))
-        self.read_jobs = [_Job(f) for f in reads]
+        self.read_jobs = [_Job(f) for f in reads]  # AI first
+        self.ai_jobs = self.read_jobs[:1] if self.ai_reader is not None else []
+        self.di_jobs = self.read_jobs[len(self.ai_jobs):]
         self.write_jobs = [_Job(f) for f, _ in writes]
         self._write_plan = [(j, needed) for j, (_, needed) in zip(self.write_jobs, writes)]
-        self._chains = {"read": _Job(_Chain(self.read_jobs)), "write": _Job(_Chain(self.write_jobs))}
+        self.di_posted = np.zeros(self.di_buf.shape, dtype=bool)
+        self.di_post_job: Optional[_Job] = (
+            _Job(self._read_di_posted) if self.di_reader is not None and backend.posted_di else None)
+        posted_di = [self.di_post_job] if self.di_post_job is not None else []
+        # concurrency="device": one chain per kind of round
+        self._chains = {"read": _Job(_Chain(self.read_jobs)), "read_ai": _Job(_Chain(self.ai_jobs)),
+                        "write": _Job(_Chain(self.write_jobs)), "write_di": _Job(_Chain(self.write_jobs + posted_di))}
+        self._chain = "read"  # which of them this round is (set by jobs())
 
     def _task(self, nidaqmx: Any, kind_name: str) -> Any:
         t = self.backend._new_task(nidaqmx, kind_name)
@@ -444,6 +489,10 @@ class _NiDevice(DeviceIO):
 
     def _read_di(self) -> int:
         self.di_reader.read_one_sample_one_line(self.di_buf, self.timeout)
+        return 1
+
+    def _read_di_posted(self) -> int:
+        self.di_reader.read_one_sample_one_line(self.di_posted, self.timeout)
         return 1
 
     def _ao_needed(self) -> bool:
@@ -497,18 +546,40 @@ class _NiDevice(DeviceIO):
         self.co_duty[k] = duty
         return 1
 
-    def jobs(self, phase: str) -> list[_Job]:
-        """This round's calls of ``phase``; for "write", the base class's output arrays become
-        the values sent, and only the writes that make a call are returned."""
+    def jobs(self, phase: str, posted: bool = False) -> tuple[list[_Job], list[_Job]]:
+        """This round's calls of ``phase``, as (the leading calls, the DI reads that go out
+        after every device's leading calls).
+
+        "read": (the AI read, the DI read); or, when a DI read posted with the last writes is
+        ready (and young enough), (the AI read, nothing): its lines become the frame's now.
+        "write": the base class's output arrays become the values sent, and only the writes
+        that make a call are returned; a ``posted`` round with ``di_read="posted"`` adds the DI
+        read whose lines the next read() hands out."""
         if phase == "write":
             np.copyto(self.sent_ao, self.ao_buf)
             np.copyto(self.sent_pwm, self.pwm_buf)
             np.copyto(self.sent_do, self.do_buf)
-            return [j for j, needed in self._write_plan if needed is None or needed()]
-        return self.read_jobs
+            writes = [j for j, needed in self._write_plan if needed is None or needed()]
+            self.di_ready = False  # superseded (the loop wrote again without reading)
+            if posted and self.di_post_job is not None:
+                self.di_pending = self.di_keep = True
+                self.di_t = time.monotonic()
+                self._chain = "write_di"
+                return writes, [self.di_post_job]
+            self._chain = "write"
+            return writes, []
+        ready, self.di_ready = self.di_ready, False  # a posted DI read serves one read() only
+        max_age = self.backend.di_max_age_s
+        if ready and (max_age is None or time.monotonic() - self.di_t <= max_age):
+            np.copyto(self.di_buf, self.di_posted)
+            self._chain = "read_ai"
+            return self.ai_jobs, []
+        self._chain = "read"
+        return self.ai_jobs, self.di_jobs
 
-    def chain_job(self, phase: str) -> _Job:
-        return self._chains[phase]
+    def chain_job(self) -> _Job:
+        """This round's calls as one job, one after the other (``concurrency="device"``)."""
+        return self._chains[self._chain]
 
     def wait_pending(self) -> Optional[BaseException]:
         """Wait for this device's launched calls; count them; return the first exception."""
@@ -520,6 +591,10 @@ class _NiDevice(DeviceIO):
         self.pending = []
         self.phase = None
         self.posted = False
+        if self.di_pending:
+            # the posted DI read (and every call of its round) answered: the next read's lines
+            self.di_ready = first is None and self.di_keep
+            self.di_pending = self.di_keep = False
         if first is not None:
             self.invalidate()  # after any error on this device its next writes are unconditional
         return first
@@ -527,13 +602,16 @@ class _NiDevice(DeviceIO):
     def settle(self) -> None:
         """Wait for whatever is in flight; a posted write's failure is kept for the next call."""
         was_posted = self.posted and self.phase == "write"
+        di = self.di_post_job if self.di_pending else None
         exc = self.wait_pending()
         if exc is not None and was_posted and self.posted_exc is None:
             self.posted_exc = exc
+            self.posted_exc_di = di is not None and exc is di.exc
 
     def _run_now(self, phase: str) -> Optional[BaseException]:
         self.settle()
         self.pending = [j.arm() for j in (self.write_jobs if phase == "write" else self.read_jobs)]
+        self.di_ready = False  # a lone call: the next round reads its own DI
         for j in self.pending:
             j.run()
         return self.wait_pending()
@@ -541,6 +619,9 @@ class _NiDevice(DeviceIO):
     def take_posted(self) -> Optional[BaseException]:
         """The failure of an earlier round's posted write, once (it is this call's error)."""
         exc, self.posted_exc = self.posted_exc, None
+        if exc is not None and self.posted_exc_di:
+            self.backend._di_failure = exc
+        self.posted_exc_di = False
         return exc
 
     # -- DeviceIO: a lone call of this device (the rounds go through NiIO._device_round) --------
@@ -565,8 +646,15 @@ class _NiDevice(DeviceIO):
         if exc is not None:
             raise exc
 
+    def drop_di(self) -> None:
+        """The next read reads the DI lines itself: a posted DI read (done or in flight) is
+        not handed out (activate, safe(), every fault path, after any error)."""
+        self.di_ready = self.di_keep = False
+
     def invalidate(self) -> None:
-        """Forget what the outputs hold: the next write sends everything (after an error)."""
+        """Forget what the outputs hold: the next write sends everything (after an error); and
+        the next read reads its DI lines itself."""
+        self.drop_di()
         self.do_valid = False
         self.ao_valid = False
         self.co_running = [None] * len(self.co)
@@ -577,6 +665,7 @@ class _NiDevice(DeviceIO):
         except Exception:  # noqa: BLE001
             pass
         self.posted_exc = None
+        self.drop_di()
         for t in self.tasks:
             try:
                 t.close()
@@ -598,6 +687,11 @@ class NiIO(RigIO):
     ``concurrency``: ``"call"`` (every call of a read or write phase on its own thread),
     ``"device"`` (one thread per device) or ``"none"`` (which also makes every write confirmed).
     ``writes``: ``"posted"`` (default) or ``"confirmed"`` (module docstring).
+    ``di_read``: ``"posted"`` (default: the DI lines a read() returns were read with the
+    previous tick's posted writes) or ``"fresh"`` (read() reads them itself); module docstring.
+    ``di_max_age_s``: a posted DI read older than this at the next read() is not used (that
+    read reads the lines itself); None: no bound beyond "the previous write's" (a loop at a
+    fixed rate can set its period here, so that a stall never hands out older lines).
     ``write_on_change``: skip an AO, DO or counter write whose value the output already holds. ``rpc_timeout_s``: gRPC deadline per call (None: none).
     ``io_timeout_s``: the DAQmx read/write timeout. ``task_prefix``: task (and gRPC session)
     names are ``{prefix}_{device}_{kind}``. ``reclaim_sessions``: clear a task of the same name
@@ -613,6 +707,8 @@ class NiIO(RigIO):
         *,
         concurrency: str = "call",
         writes: str = "posted",
+        di_read: str = "posted",
+        di_max_age_s: Optional[float] = None,
         write_on_change: bool = True,
         rpc_timeout_s: Optional[float] = 1.0,
         io_timeout_s: float = 1.0,
@@ -629,6 +725,13 @@ class NiIO(RigIO):
         self.concurrency = concurrency
         self.writes = writes
         self.posted_writes = writes == "posted" and concurrency != "none"
+        if di_read not in DI_READS:
+            raise HalError(f"di_read: expected one of {', '.join(DI_READS)}, got {di_read!r}")
+        self.di_read = di_read
+        # the DI read goes out with the posted writes: only where they are posted
+        self.posted_di = di_read == "posted" and self.posted_writes
+        self.di_max_age_s = di_max_age_s
+        self._di_failure: Optional[BaseException] = None  # the last posted DI read's failure handed out
         self._confirm = 0  # > 0: safe(), a fault path: every write waits for its result
         self.write_on_change = bool(write_on_change)
         self.rpc_timeout_s = rpc_timeout_s
@@ -701,8 +804,19 @@ class NiIO(RigIO):
         look at the outputs from elsewhere right after a ``write()`` (the emulator's truth)."""
         self._round.drain()
 
+    def activate(self) -> None:
+        super().activate()
+        self._drop_di()  # the first read of ACTIVE reads its DI lines itself
+
+    def _drop_di(self) -> None:
+        for io in self._io:
+            if isinstance(io, _NiDevice):
+                io.drop_di()
+
     def safe(self) -> None:
-        """The safe levels, always confirmed (never posted): when this returns they are out."""
+        """The safe levels, always confirmed (never posted): when this returns they are out;
+        the next read reads its DI lines itself."""
+        self._drop_di()
         self._confirm += 1
         try:
             super().safe()
@@ -715,6 +829,9 @@ class NiIO(RigIO):
             for io in self._io:
                 if isinstance(io, _NiDevice):
                     io.invalidate()
+            if exc is self._di_failure:  # not this call's own: the DI read posted with the last writes
+                what = f"{what} (its DI read, posted with the previous writes)"
+            self._di_failure = None
             super()._fail(exc, what)
         finally:
             self._confirm -= 1

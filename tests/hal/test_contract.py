@@ -10,7 +10,9 @@ the emulator's control calls (true state, faults, e-stop, pose):
 
 What every backend must do: read back the emulator's true state within the sensor model's
 error; turn each motor the configured way for a positive duty; write the safe outputs on close,
-in every non-ACTIVE state and on every error; surface faults with their DAQmx codes.
+in every non-ACTIVE state and on every error; surface faults with their DAQmx codes; show a
+pressed e-stop on the next read (or, where the DI lines are read with the previous tick's
+posted writes, ni's ``di_read="posted"``, on the read of the tick after).
 Backend-specific behaviour is tested in test_sim_backend.py and test_ni_grpc.py.
 """
 
@@ -318,7 +320,13 @@ def test_the_estop_reads_pressed_and_deactivate_makes_the_outputs_safe(backend):
     ctl.estop(True, button=2)
     try:
         settle(ctl)
-        assert io.read().estop
+        f = io.read()
+        if getattr(io, "posted_di", False) and not f.estop:
+            # ni's di_read="posted": that read's lines were read with the write before the
+            # press; the next tick's are read after it (test_ni_di_read.py pins the latency)
+            io.write(c)
+            f = io.read()
+        assert f.estop
         s = settle(ctl)
         assert not s["drivers_powered"] and arm_stopped(s, 1) and arm_stopped(s, 2)
         io.deactivate()  # what the daemon's safety latch does on ESTOP

@@ -260,7 +260,8 @@ def test_an_unchanged_ao_is_not_rewritten_but_is_after_an_error(cfg, ni):
     c.duty[0, 0] = 0.35  # one magnitude changes: only that device's AO is written
     before = ctl.stats()["rpc_counts"]
     io.write(c)
-    assert _rpc_delta(ctl, before) == {"WriteAnalogF64": 1}
+    # and the two DI reads posted with the writes (di_read="posted": the next read's lines)
+    assert _rpc_delta(ctl, before) == {"WriteAnalogF64": 1, "ReadDigitalLines": 2}
     # an error on Dev1's DI read (a failing call, not a removed device): a latched fault; the
     # fault path writes the safe levels unconditionally, and after a new configure the first
     # write sends everything again
@@ -272,6 +273,7 @@ def test_an_unchanged_ao_is_not_rewritten_but_is_after_an_error(cfg, ni):
 
     dev.di_reader.read_one_sample_one_line = broken
     before = ctl.stats()["rpc_counts"]
+    io.write(c)  # unchanged: no output written, only the DI reads posted (Dev1's fails)
     with pytest.raises(HalError):
         io.read()
     dev.di_reader.read_one_sample_one_line = real
