@@ -264,26 +264,22 @@ def test_lockstep_emulates_the_read_to_write_delay(tmp_path):
     assert d.delay_s == pytest.approx(dt / 3)  # and the rate check assumed it
 
 
-def test_the_delay_compensation_helps_at_100_hz(tmp_path, monkeypatch):
+def test_the_delay_compensation_is_off_because_stiction_makes_it_worse(tmp_path) -> None:
     """100 Hz lockstep with a third of a period between read and write (what the ni backend
-    has): leading the targets by dt/2 + tau and predicting the pose as far lowers the true x, y
-    RMSE (measured -13 / -7 %); with the prediction's sign flipped it is worse than none."""
-    def run(comp: bool, flip: bool = False) -> list:
+    has), on the honest emulator with the gear train's stiction: leading the targets by
+    dt/2 + tau and predicting the pose as far (measured -13 / -7 % x, y on the frictionless
+    emulator) turns the theta loop into a stick-slip cycle (measured 8.0 -> 20.4 mrad, x 5.4 ->
+    8.1 mm), so the shipped config has ``fatac.delay_compensation: false``."""
+    from coopbeam_rt.configuration import load_config
+
+    assert load_config(RIG).fatac.delay_compensation is False
+
+    def run(comp: bool) -> list:
         d = Daemon(RunOptions(RIG, rate_hz=100.0, lockstep_delay_s=0.01 / 3, delay_compensation=comp,
-                              duration=2.0, approach_s=1.0, out_dir=tmp_path / f"{comp}{flip}"))
-        if flip:
-            configure = d._configure
-
-            def flipped():
-                configure()
-                d.controller.predict_s = -d.controller.predict_s
-
-            d._configure = flipped
+                              duration=2.0, approach_s=1.0, out_dir=tmp_path / f"{comp}"))
         s = d.run()
         assert s["final_state"] == "STOPPED", s["faults"]
         return s["rmse_true_m_m_rad"]
 
-    off, on, wrong = run(False), run(True), run(True, flip=True)
-    assert on[0] < 0.95 * off[0] and on[1] < 0.97 * off[1], (off, on)
-    assert on[2] < 1.1 * off[2], (off, on)
-    assert wrong[0] > off[0] and wrong[1] > off[1], (off, wrong)
+    off, on = run(False), run(True)
+    assert on[2] > 1.5 * off[2] and on[0] > off[0], (off, on)

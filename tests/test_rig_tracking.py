@@ -151,7 +151,7 @@ def _fmt(r) -> str:
 def test_tracks_the_section6_circle_within_table6(chosen) -> None:
     """The shipped config tracks the circle no worse than the paper's hardware (true pose);
     measured 0.50 / 0.42 / 0.09 of Table 6, so 0.6 also guards against regressions. On the
-    exact emulator (see the module docstring; the honest one: the xfail below)."""
+    exact emulator (see the module docstring; the honest one: the test below)."""
     r = chosen
     assert np.all(r["rmse"] <= TABLE6), _fmt(r)
     assert np.all(r["rmse"] <= 0.6 * TABLE6), _fmt(r)
@@ -160,11 +160,11 @@ def test_tracks_the_section6_circle_within_table6(chosen) -> None:
     assert r["deflection_rms"] < 0.5e-3  # the static sag is 0.30 mm
 
 
-@pytest.mark.xfail(strict=False, reason="issue 10 item 6: on the honest emulator (the truth drawn "
-                   "from the default seed: motors, friction, geometry, Hall offsets off the nominal) "
-                   "the shipped gains saturate the drives (measured 6.0 / 2.1 / 0.96 of Table 6, 57 % "
-                   "saturation); the gains are being retuned on another branch")
 def test_tracks_within_table6_on_the_honest_emulator(cfg) -> None:
+    """The truth drawn from the default seed (motors, friction, geometry, Hall offsets and gains
+    off the nominal; the config's provisional calibration): the retuned gains (issue 10) stay
+    within Table 6 without saturating (the shipped gains before it: 6.0 / 2.1 / 0.96 of Table 6,
+    57 % saturation)."""
     r = run_rig(cfg, truth="drawn")
     assert np.all(r["rmse"] <= TABLE6), _fmt(r)
     assert r["saturation"] < 0.01, _fmt(r)

@@ -87,12 +87,26 @@ def test_buffer_reuse_and_validation() -> None:
 
 
 # --- on the emulator ----------------------------------------------------------------------
-def kicked_decay(cfg, law, *, seed: int = 0) -> dict:
+def frictionless_truth(cfg, seed: int):
+    """The exact emulator (scale 0) with the gear train's dry friction taken out: at a held pose
+    the stuck gears (breakaway 2-5.5 N m) pass none of the law's small high-frequency forces, so
+    the law itself is measured on gears that can move (test_stuck_gears_leave_the_law_no_authority)."""
+    from sim_rig.truth import RigTruth
+
+    t = RigTruth.from_config(cfg, seed, scale=0.0)
+    motors = tuple(dataclasses.replace(m, coulomb_friction=0.0, static_friction=0.0) for m in t.motors)
+    return dataclasses.replace(t, motors=motors)
+
+
+def kicked_decay(cfg, law, *, seed: int = 0, truth: object = "frictionless") -> dict:
     """Hold the start pose with ``law`` as the controller's vibration law (None: none), kick
-    mode 1 at HOLD_S, return the decay rate of its amplitude over FIT and the amplitudes."""
+    mode 1 at HOLD_S, return the decay rate of its amplitude over FIT and the amplitudes.
+    ``truth``: "frictionless" (default, :func:`frictionless_truth`), or a RigTruth / None (drawn)."""
     from coopbeam_rt import factory
 
-    loop = rig_loop.build(cfg, law, seed=seed)
+    if isinstance(truth, str):
+        truth = frictionless_truth(cfg, seed)
+    loop = rig_loop.build(cfg, law, seed=seed, truth=truth)
     rig, io, ctl, drive, est, cmd, dt = loop.rig, loop.io, loop.ctl, loop.drive, loop.est, loop.cmd, loop.dt
     start = factory.trajectory(cfg).sample(0.0)[0]
     zero = np.zeros(3)
@@ -185,3 +199,18 @@ def test_law_is_repeatable_across_noise_seeds(cfg, runs) -> None:
         none = kicked_decay(cfg, None, seed=seed)
         law = kicked_decay(cfg, ClampedVFC(K_W, dt), seed=seed)
         assert law["rate"] > 1.25 * none["rate"], (seed, law["rate"], none["rate"])
+
+
+def test_stuck_gears_leave_the_law_no_authority(cfg, runs) -> None:
+    """On the exact emulator *with* its gear-train friction, the held arms' gears are stuck (the
+    hold needs a few N m, the breakaway is 2-5.5 N m): the law's forces at omega_1 never break
+    them away, so the kick decays as without it (measured 1.65 1/s both). A finding for the rig:
+    the vibration law acts only on moving joints; here it is the structural and back-EMF damping
+    alone. The frictionless runs above show the law itself works."""
+    from sim_rig.truth import RigTruth
+
+    dt = cfg.simulation.dt_s
+    exact = RigTruth.from_config(cfg, 0, scale=0.0)
+    none = kicked_decay(cfg, None, truth=exact)
+    law = kicked_decay(cfg, ClampedVFC(K_W, dt), truth=exact)
+    assert abs(law["rate"] - none["rate"]) < 0.25 * (runs["law"]["rate"] - runs["none"]["rate"]), (law, none)
