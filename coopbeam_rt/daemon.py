@@ -614,7 +614,7 @@ class Daemon:
         reason = self.monitors.sensors(frame, ql)
         if reason:
             return reason, False
-        est.update_rows(ql, frame.deflection)
+        est.update_rows(ql, frame.deflection, frame.t)  # rates over the measured sample interval
         if latch.state is State.RUNNING and (self._stop_requested or t >= duration):
             latch.stop(self._stop_requested or "trajectory complete")  # STOPPING=1: _on_transition
         x_des, xd_des, xdd_des = self.trajectory.sample_rows(min(t, duration))

@@ -69,14 +69,27 @@ class RateFilter:
         self.update_list(np.asarray(y, dtype=float).ravel().tolist())
         return self.rate
 
-    def update_list(self, yl: list[float]) -> list[float]:
+    def update_list(self, yl: list[float], interval: float | None = None) -> list[float]:
         """Feed the next sample as a flat list of floats (the loop's path: no numpy per
-        element); returns the rates as a list (the filter's own buffer: copy to keep)."""
+        element); returns the rates as a list (the filter's own buffer: copy to keep).
+
+        ``interval``: the time since the previous sample when it is known (the HAL's read
+        stamps). On a wall clock a late or skipped tick makes it 1.5-2 periods, and the
+        difference over it divided by the nominal period would be a rate spike of that factor,
+        which the FATAC's K_d turns into a kick; the difference is therefore divided by the
+        measured interval when it is off the period by more than 1 % (within 1 % the nominal
+        period: lockstep stays bit for bit what it was), bounded to [0.5, 10] periods. The
+        filter's coefficients stay the design's (their change with the interval is second order)."""
         if not self.primed:
             self._prev_l = list(yl)
             self.primed = True
             return self._out_l
-        inv_dt = 1.0 / self.dt
+        dt = self.dt
+        if interval is not None and abs(interval - dt) > 0.01 * dt:
+            interval = 0.5 * dt if interval < 0.5 * dt else (10.0 * dt if interval > 10.0 * dt else interval)
+            inv_dt = 1.0 / interval
+        else:
+            inv_dt = 1.0 / dt
         prev = self._prev_l
         out = self._out_l
         if self.order == 1:
@@ -116,19 +129,27 @@ class Estimator:
         self.vib = RateFilter((), dt, vibration_cutoff_hz)
         self.fusion = MidpointFusion(params, fusion)
         self.vdot = 0.0
+        self._t_prev: float | None = None
 
     def update(self, q: np.ndarray, deflection: float) -> None:
         """Feed one tick's joint angles ((2, 3), rad) and calibrated deflection (m)."""
         self.update_rows(np.asarray(q, dtype=float).tolist(), float(deflection))
 
-    def update_rows(self, ql: list[list[float]], deflection: float) -> None:
-        """:meth:`update` with the angles as nested lists of floats (the loop's path)."""
-        r = self.qd.update_list(ql[0] + ql[1])
+    def update_rows(self, ql: list[list[float]], deflection: float, t: float | None = None) -> None:
+        """:meth:`update` with the angles as nested lists of floats (the loop's path). ``t``:
+        the read's time stamp (``SensorFrame.t``): the rates then difference over the measured
+        sample interval (``RateFilter.update_list``)."""
+        interval = None
+        if t is not None:
+            if self._t_prev is not None:
+                interval = t - self._t_prev
+            self._t_prev = t
+        r = self.qd.update_list(ql[0] + ql[1], interval)
         fu = self.fusion
         fu.arms[0].update(*ql[0])
         fu.arms[1].update(*ql[1])
         fu.update(ql, [r[0:3], r[3:6]], kinematics_done=True)
-        self.vdot = self.vib.update_list([deflection])[0]
+        self.vdot = self.vib.update_list([deflection], interval)[0]
 
     @property
     def midpoint_rows(self) -> list[float]:
@@ -163,3 +184,4 @@ class Estimator:
     def reset(self) -> None:
         self.qd.reset()
         self.vib.reset()
+        self._t_prev = None

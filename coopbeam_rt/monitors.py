@@ -25,6 +25,8 @@ class Monitors:
         # 12 V 1:139 gearmotors); on top of that a healthy reading may scatter by its noise and
         # linearity ripple (a few mrad): anything beyond is a jumping sensor or a wiring fault
         self.max_step = max_joint_speed * dt + noise_margin
+        self._speed, self._margin, self._dt = max_joint_speed, noise_margin, dt
+        self._prev_t: float | None = None  # the last frame's stamp: a late tick allows a larger step
         self.stuck_ticks = stuck_ticks
         self.stuck_duty = stuck_duty
         self.weight_norm_limit = weight_norm_limit
@@ -34,6 +36,7 @@ class Monitors:
 
     def reset(self) -> None:
         self._prev_q = None
+        self._prev_t = None
         self._still = [0] * 6
         self._unchanged = [False] * 6
 
@@ -49,8 +52,12 @@ class Monitors:
                 all(map(math.isfinite, q)) and math.isfinite(frame.deflection)):
             return "non-finite sensor value"
         prev = self._prev_q
+        t, t_prev = frame.t, self._prev_t
+        self._prev_t = t
         if prev is not None:
             max_step = self.max_step
+            if t_prev is not None and t - t_prev > self._dt:  # a late or skipped tick: more time to move
+                max_step = self._speed * (t - t_prev) + self._margin
             for k in range(6):
                 if abs(q[k] - prev[k]) > max_step:
                     return (f"Hall sensor arm {k // 3 + 1} joint {k % 3 + 1} jumped {abs(q[k] - prev[k]):.3f} rad "
