@@ -590,7 +590,8 @@ class Daemon:
             x_des = self._x_des
             if self.telemetry is not None:
                 self._telemetry_row(t, x_des, frame, t_c, t_io)
-            metrics.add(t, x_des, est.midpoint_rows, frame.deflection)  # no truth in the loop
+            # no truth in the loop; scored while tracking (RUNNING), not during the ramp-down
+            metrics.add(t, x_des, est.midpoint_rows, frame.deflection, latch.state is State.RUNNING)
             if latch.state is State.STOPPED:
                 break
             self.pinger.poll(t)
@@ -641,7 +642,8 @@ class Daemon:
     # --- summary ----------------------------------------------------------------------------
     def _truth_score(self) -> "tuple[Optional[TruthScore], str]":
         """After the loop (outputs safe): the run scored against the emulator's truth record over
-        the estimate's window (RunMetrics: ``track_from_s`` to the last tick scored), and a line
+        the estimate's window (RunMetrics: ``track_from_s`` to ``window_end_s``, the tracked
+        trajectory without the ramp-down), and a line
         saying where the truth came from, or why there is none. Never raises."""
         from coopbeam_rt.truth_scoring import score_truth
 
@@ -658,7 +660,7 @@ class Daemon:
             return trajectory.sample_rows(min(tau, duration))[0]
 
         tol = 1e-9
-        t0, t1 = self._t_start + m.track_from_s - tol, self._t_start + m.last_t + tol
+        t0, t1 = self._t_start + m.track_from_s - tol, self._t_start + m.window_end_s + tol
         try:
             if self.rig is not None:
                 rec = self.rig.truth
@@ -685,7 +687,7 @@ class Daemon:
                 span = (math.nan, math.nan) if got.oldest_s is None else (got.oldest_s, got.newest_s)
                 source = f"emulator truth record over the control channel ({grpc_target})"
                 incomplete = got.status in ("partial", "evicted")
-            score = score_truth(t_s, mid, x_des, self._t_start, m.track_from_s, m.last_t,
+            score = score_truth(t_s, mid, x_des, self._t_start, m.track_from_s, m.window_end_s,
                                 period_s=period, tolerance_s=tol, record_span=span)
         except Exception as exc:  # noqa: BLE001 - the run is over and safe; the score is a report
             log.exception("scoring against the emulator's truth")
@@ -705,7 +707,8 @@ class Daemon:
             "rate_hz": 1.0 / self.dt,
             "ticks": m.ticks,
             "rmse_x_m": rmse[0], "rmse_y_m": rmse[1], "rmse_theta_rad": rmse[2],
-            "rmse_source": "estimated midpoint (the sensors' view) against X_d, after the approach",
+            "rmse_source": "estimated midpoint (the sensors' view) against X_d, after the approach, while "
+                           "tracking (the ramp-down excluded)",
             "deflection_peak_m": m.deflection_peak if m.ticks else math.nan,
             "deflection_rms_m": m.deflection_rms,
             "timing": self.stats.summary(),

@@ -19,28 +19,34 @@ from collections.abc import Sequence
 
 
 class RunMetrics:
-    """RMSE of the midpoint estimate against X_d from ``track_from_s`` on (after the approach);
-    peak and RMS deflection over the whole run; ``last_t`` the last tick time added."""
+    """RMSE of the midpoint estimate against X_d over the tracked trajectory: from
+    ``track_from_s`` on (after the approach), for the ticks the caller marks ``scored`` (the
+    daemon: while RUNNING, so the ramp-down after the trajectory is not in it; issue 12's
+    window, the same for ``rmse_est`` and ``rmse_true``); peak and RMS deflection over the whole
+    run; ``last_t`` the last tick time added, ``window_end_s`` the last scored one."""
 
     def __init__(self, track_from_s: float) -> None:
         self.track_from_s = float(track_from_s)
         self.ticks = 0
         self.tracked = 0
         self._se = [0.0, 0.0, 0.0]  # sum of squared (estimate - X_d)
-        self.last_t = math.nan  # the last tick's time (the scored window's end, once tracked)
+        self.last_t = math.nan  # the last tick's time
+        self.window_end_s = math.nan  # the last scored tick's time (the window's end)
         self._d2 = 0.0
         self.deflection_peak = 0.0
 
-    def add(self, t: float, x_des: Sequence[float], x_est: Sequence[float], deflection: float) -> None:
+    def add(self, t: float, x_des: Sequence[float], x_est: Sequence[float], deflection: float,
+            scored: bool = True) -> None:
         self.ticks += 1
         self.last_t = t
         d = float(deflection)
         self._d2 += d * d
         if abs(d) > self.deflection_peak or d != d:  # NaN propagates to the peak
             self.deflection_peak = abs(d)
-        if t < self.track_from_s:
+        if t < self.track_from_s or not scored:
             return
         self.tracked += 1
+        self.window_end_s = t
         se = self._se
         for k in range(3):
             e = float(x_est[k]) - float(x_des[k])

@@ -53,7 +53,9 @@ def test_lockstep_scores_the_truth_without_reading_the_plant_in_the_loop(tmp_pat
     assert s["rmse_true_source"] == "in-process emulator record"
     rows = d.rig.truth.window(-1.0, 1e9).rows
     tau, mid = rows[:, 0], rows[:, 1:4]
-    track = (tau >= 0.2 - 1e-9) & (tau <= d.metrics.last_t + 1e-9)
+    track = (tau >= 0.2 - 1e-9) & (tau <= d.metrics.window_end_s + 1e-9)
+    # the window is the tracked trajectory: it ends where the trajectory does, not after the ramp
+    assert d._duration() - d.dt < d.metrics.window_end_s <= d._duration() < d.metrics.last_t
     dur = d._duration()
     xd = np.array([d.trajectory.sample_rows(min(v, dur))[0] for v in tau[track]])
     np.testing.assert_allclose(s["rmse_true_m_m_rad"], rmse(mid[track], xd), rtol=1e-12)

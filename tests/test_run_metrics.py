@@ -23,7 +23,7 @@ def test_running_sums_equal_batch_rmse_after_the_approach():
         m.add(t[k], x_des[k], est[k], defl[k])
     track = t >= approach
     np.testing.assert_allclose(m.rmse, rmse(est[track], x_des[track]), rtol=1e-9)
-    assert m.last_t == t[-1]  # the truth score's window ends there (coopbeam_rt.truth_scoring)
+    assert m.last_t == t[-1] and m.window_end_s == t[-1]  # the truth score's window ends there
     assert m.ticks == n and m.tracked == int(track.sum())
     assert math.isclose(m.deflection_rms, rms(defl), rel_tol=1e-9)
     assert m.deflection_peak == np.abs(defl).max()
@@ -35,3 +35,15 @@ def test_no_tracked_tick_gives_nan():
     assert all(math.isnan(v) for v in m.rmse) and m.tracked == 0
     m.add(1.0, [0.0] * 3, [1.0] * 3, 0.0)
     assert m.rmse == [1.0, 1.0, 1.0] and m.last_t == 1.0
+
+
+def test_unscored_ticks_leave_the_window():
+    """The daemon scores only while RUNNING: the ramp-down's ticks (scored=False) add nothing to
+    the RMSE and do not move the window's end; they still count for the deflection."""
+    m = RunMetrics(track_from_s=0.0)
+    m.add(0.0, [0.0] * 3, [1.0] * 3, 0.0)
+    m.add(1.0, [0.0] * 3, [1.0] * 3, 0.0)
+    m.add(2.0, [0.0] * 3, [5.0] * 3, 1e-3, scored=False)  # a large ramp-down error: not counted
+    assert m.rmse == [1.0, 1.0, 1.0] and m.tracked == 2
+    assert m.window_end_s == 1.0 and m.last_t == 2.0 and m.ticks == 3
+    assert m.deflection_peak == 1e-3

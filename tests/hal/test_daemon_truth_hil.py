@@ -37,7 +37,7 @@ def test_a_hil_run_is_scored_over_the_control_channel(tmp_path, cfg, held_server
     np.testing.assert_allclose(s["rmse_true_m_m_rad"], np.abs(held - start), rtol=1e-6, atol=1e-12)
     # scored on the emulator's grid (1 kHz, less where it slipped on a busy host: max_gap_s),
     # not on the loop's 100 Hz ticks
-    span = d.metrics.last_t - d.metrics.track_from_s
+    span = d.metrics.window_end_s - d.metrics.track_from_s
     assert d.metrics.tracked < s["rmse_true_samples"] <= span / cfg.simulation.dt_s + 2
     assert cfg.simulation.dt_s * 0.5 < s["rmse_true_max_gap_s"] < span
 
