@@ -35,6 +35,7 @@ from coopbeam_rt.cli.argtypes import positive_float, seed
 from coopbeam_rt.errors import UserError
 
 DEFAULT_CONFIG = "config/rig.yaml"
+SWITCH_INTERVAL_S = 2.5e-4  # the GIL's switch interval while serving (Python's default: 5 ms)
 
 
 def _port(text: str) -> int:
@@ -161,6 +162,10 @@ def run(args: argparse.Namespace) -> int:
     # the collector then only walks what the RPCs allocate, so its pauses stay short
     gc.collect()
     gc.freeze()
+    # the real-time thread and the RPC threads share one GIL: a thread that wants it waits for
+    # the holder's next switch point, 5 ms by default -- half a 100 Hz period. 0.25 ms bounds
+    # that wait to a quarter of the emulator's own period (measured: issue 10, docs/hal-ni.md)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     done = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
