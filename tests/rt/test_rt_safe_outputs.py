@@ -214,6 +214,10 @@ def test_kill_9_then_safe_outputs_stops_the_motors(emulator_server):
                               stdout=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
         assert daemon.stdout.readline().strip() == "driving"
+        # the ni backend posts its writes (they land while the loop sleeps): wait for them, up to 5 s
+        end = time.monotonic() + 5.0
+        while not all(abs(v) > 1.0 for row in motor_volts(ctl) for v in row) and time.monotonic() < end:
+            time.sleep(0.02)
         assert all(abs(v) > 1.0 for row in motor_volts(ctl) for v in row)
     finally:
         os.kill(daemon.pid, signal.SIGKILL)
