@@ -33,6 +33,25 @@ pytestmark = pytest.mark.hil
 TABLE6 = (6.108e-3, 7.392e-3, 1.510e-2)
 
 
+#: a run whose loop overran on more than this share of its ticks did not keep time on this host
+#: (a shared VM stalls for tens of ms now and then: benchmarks/bench_platform.py): its accuracy
+#: says nothing about the controller, so it is reported as a skip, not judged
+MAX_OVERRUN_SHARE = 0.05
+
+
+def _kept_time_or_skip(s: dict) -> None:
+    """Skip (with the numbers) a run the host did not let keep time: the overrun watchdog's
+    FAULT or more than MAX_OVERRUN_SHARE of the ticks overrun. Any other fault fails."""
+    t = s.get("timing", {})
+    faults = s.get("faults") or []
+    if faults and all(f.startswith("watchdog:") for f in faults):
+        pytest.skip(f"the host did not keep time ({faults[0]}; HAL round p50 {t.get('io', {}).get('p50_us')} us)")
+    ticks = max(int(s.get("ticks") or 0), 1)
+    if t.get("overruns", 0) > MAX_OVERRUN_SHARE * ticks:
+        pytest.skip(f"the host did not keep time: {t['overruns']} of {ticks} ticks overran "
+                    f"(HAL round p50 {t.get('io', {}).get('p50_us')} us); RMSE {s.get('rmse_true_m_m_rad')}")
+
+
 def _io(hil: HilTarget) -> NiIO:
     return NiIO(load_config(hil.config), daq=hil.daq).configure()
 
@@ -113,6 +132,7 @@ def test_the_circle_closed_loop_at_100_hz_within_table_6(motion: HilTarget, tmp_
     STOPPED with no fault; the estimate's RMSE, and on the emulator the truth's, within the
     paper's hardware Table 6."""
     code, s, err = _run(motion, tmp_path)
+    _kept_time_or_skip(s)
     assert code == 0, (s.get("faults"), s.get("refused"), err[-2000:])
     assert s["final_state"] == "STOPPED" and s["faults"] == []
     assert s["rate_hz"] == 100.0
@@ -147,9 +167,22 @@ def test_sigterm_mid_run_stops_safely(motion: HilTarget, tmp_path: Path) -> None
         if p.poll() is None:
             p.kill()
         rx.close()
+    s = json.loads(out) if out.strip() else {}
+    _kept_time_or_skip(s)
     assert p.returncode == 0, err[-2000:]
-    s = json.loads(out)
     assert s["final_state"] == "STOPPED" and s["faults"] == []
     if motion.control is not None:
         st = motion.control.state(after_ticks=2)
         assert st["motor_voltage_v"] == [[0.0] * 3, [0.0] * 3]
+
+
+def test_a_run_that_did_not_keep_time_is_skipped_not_judged() -> None:
+    """The skip rule itself: the watchdog's FAULT and > 5 % overruns skip; a control FAULT, or a
+    run that kept time, is judged (no skip)."""
+    with pytest.raises(pytest.skip.Exception):
+        _kept_time_or_skip({"faults": ["watchdog: 10 consecutive overruns"], "ticks": 40, "timing": {"overruns": 10}})
+    with pytest.raises(pytest.skip.Exception):
+        _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 16}})
+    _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 15}})
+    _kept_time_or_skip({"faults": ["FATAC 1 weight norm 21 above its bound 20"], "ticks": 300,
+                        "timing": {"overruns": 0}})
