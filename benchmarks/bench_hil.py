@@ -28,8 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
-import selectors
 import signal
 import subprocess
 import sys
@@ -41,25 +39,13 @@ from typing import Any, Optional
 ROOT = Path(__file__).resolve().parents[1]
 TABLE6 = (6.108e-3, 7.392e-3, 1.510e-2)  # the paper's hardware RMSE: x, y (m), theta (rad)
 CLI = [sys.executable, "-m", "coopbeam_rt.cli"]
+sys.path.insert(0, str(ROOT))
+from hal.emulator_control import start_emulator as start_emulator_process  # noqa: E402
 
 
 def start_emulator(config: Path, seed: Optional[int]) -> tuple[subprocess.Popen, int]:
-    cmd = [*CLI, "emulator", "serve", "--config", str(config), "--port", "0"]
-    if seed is not None:
-        cmd += ["--seed", str(seed)]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         stdin=subprocess.DEVNULL)
-    sel = selectors.DefaultSelector()
-    sel.register(p.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout=60):
-        p.kill()
-        raise RuntimeError("the emulator did not start within 60 s")
-    line = p.stdout.readline()
-    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
-    if m is None:
-        p.kill()
-        raise RuntimeError(f"emulator: unexpected first line {line!r}: {p.stderr.read()}")
-    return p, int(m.group(1))
+    return start_emulator_process(["--config", str(config), *(["--seed", str(seed)] if seed is not None else [])],
+                                  cwd=ROOT)
 
 
 def stop_emulator(p: subprocess.Popen) -> int:

@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import base64
 import json
+import re
+import selectors
+import subprocess
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Optional
 
 import grpc
 import numpy as np
 
-__all__ = ["ControlClient", "METHOD", "TRUTH_COLUMNS", "TruthSamples"]
+__all__ = ["ControlClient", "METHOD", "TRUTH_COLUMNS", "TruthSamples", "start_emulator"]
 
 # The wire name of the method (sim_rig.daq.grpc.control.METHOD serves it; a test pins both).
 METHOD = "/coopbeam.EmulatorControl/Call"
@@ -116,3 +121,28 @@ class ControlClient:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+_LISTENING = re.compile(r"listening on grpc://127\.0\.0\.1:(\d+) ")
+
+
+def start_emulator(args: Sequence[str], *, cwd: Any = None, timeout_s: float = 60.0) -> tuple[subprocess.Popen, int]:
+    """``coopbeam-rt emulator serve ARGS`` in its own process (``--port 0`` unless ARGS name a
+    port); returns (process, port) once it prints its listening line on 127.0.0.1. The process
+    is killed and RuntimeError raised if it does not say so within ``timeout_s``."""
+    cmd = [sys.executable, "-m", "coopbeam_rt.cli", "emulator", "serve", *args]
+    if "--port" not in args:
+        cmd += ["--port", "0"]
+    p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdin=subprocess.DEVNULL)
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    if not sel.select(timeout=timeout_s):
+        p.kill()
+        raise RuntimeError(f"the emulator did not start within {timeout_s:g} s")
+    line = p.stdout.readline()
+    m = _LISTENING.search(line)
+    if m is None:
+        p.kill()
+        raise RuntimeError(f"the emulator's first line was {line!r}; stderr: {p.stderr.read()}")
+    return p, int(m.group(1))

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import selectors
 import signal
 import subprocess
 import sys
@@ -15,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from coopbeam_rt.configuration import RigConfig
-from hal.emulator_control import ControlClient
+from hal.emulator_control import ControlClient, start_emulator
 from sim_rig.daq.grpc import ControlService, EmulatorProcess, make_emulator
 from sim_rig.daq.grpc.control import ControlError
 
@@ -42,25 +41,10 @@ CONFIG = _exact_config()
 
 
 def start_cli(*args: str, config: Path | None = CONFIG) -> tuple[subprocess.Popen, int]:
-    """``python -m coopbeam_rt.cli.emulator serve ARGS`` on 127.0.0.1 (port 0 unless ARGS say
-    otherwise); returns (process, port) once it prints its listening line."""
-    cmd = [sys.executable, "-m", "coopbeam_rt.cli.emulator", "serve"]
-    if "--port" not in args:
-        cmd += ["--port", "0"]
-    if config is not None and "--config" not in args:
-        cmd += ["--config", str(config)]
-    p = subprocess.Popen([*cmd, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    sel = selectors.DefaultSelector()
-    sel.register(p.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout=30):
-        p.kill()
-        raise RuntimeError("the emulator did not start within 30 s")
-    line = p.stdout.readline()
-    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
-    if m is None:
-        p.kill()
-        raise RuntimeError(f"unexpected first line {line!r}; stderr: {p.stderr.read()}")
-    return p, int(m.group(1))
+    """``coopbeam-rt emulator serve ARGS`` on 127.0.0.1 (port 0 unless ARGS say otherwise, the
+    exact-emulator CONFIG unless they name one); (process, port) once it prints its listening line."""
+    extra = ["--config", str(config)] if config is not None and "--config" not in args else []
+    return start_emulator([*extra, *args], cwd=ROOT, timeout_s=30)
 
 
 def stop_cli(p: subprocess.Popen, sig: int = signal.SIGTERM) -> tuple[int, str, str]:

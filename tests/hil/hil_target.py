@@ -3,15 +3,13 @@ conftest.py)."""
 
 from __future__ import annotations
 
-import re
-import selectors
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 from hal.emulator_control import ControlClient
+from hal.emulator_control import start_emulator as start_emulator_process
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG = ROOT / "config" / "rig.yaml"
@@ -34,20 +32,7 @@ class HilTarget:
 
 
 def start_emulator(config: Path) -> tuple[subprocess.Popen, int]:
-    cmd = [sys.executable, "-m", "coopbeam_rt.cli", "emulator", "serve", "--config", str(config), "--port", "0"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         stdin=subprocess.DEVNULL)
-    sel = selectors.DefaultSelector()
-    sel.register(p.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout=60):
-        p.kill()
-        raise RuntimeError("the emulator did not start within 60 s")
-    line = p.stdout.readline()
-    m = re.search(r"listening on grpc://127\.0\.0\.1:(\d+) ", line)
-    if m is None:
-        p.kill()
-        raise RuntimeError(f"unexpected first line {line!r}; stderr: {p.stderr.read()}")
-    return p, int(m.group(1))
+    return start_emulator_process(["--config", str(config)], cwd=ROOT)
 
 
 def control_or_none(address: str) -> Optional[ControlClient]:

@@ -35,8 +35,10 @@ TABLE6 = (6.108e-3, 7.392e-3, 1.510e-2)
 
 #: a run whose loop overran on more than this share of its ticks did not keep time on this host
 #: (a shared VM stalls for tens of ms now and then: benchmarks/bench_platform.py): its accuracy
-#: says nothing about the controller, so it is reported as a skip, not judged
-MAX_OVERRUN_SHARE = 0.05
+#: says nothing about the controller, so it is reported as a skip, not judged. Over this
+#: session's 80 HIL runs (benchmarks/bench_hil.py): the 58 within Table 6 overran on a median 8 %
+#: of their ticks (46 of them on <= 15 %), the 22 outside it on a median 35 % (3 on <= 15 %)
+MAX_OVERRUN_SHARE = 0.15
 
 
 def _kept_time_or_skip(s: dict) -> None:
@@ -177,12 +179,12 @@ def test_sigterm_mid_run_stops_safely(motion: HilTarget, tmp_path: Path) -> None
 
 
 def test_a_run_that_did_not_keep_time_is_skipped_not_judged() -> None:
-    """The skip rule itself: the watchdog's FAULT and > 5 % overruns skip; a control FAULT, or a
+    """The skip rule itself: the watchdog's FAULT and > 15 % overruns skip; a control FAULT, or a
     run that kept time, is judged (no skip)."""
     with pytest.raises(pytest.skip.Exception):
         _kept_time_or_skip({"faults": ["watchdog: 10 consecutive overruns"], "ticks": 40, "timing": {"overruns": 10}})
     with pytest.raises(pytest.skip.Exception):
-        _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 16}})
-    _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 15}})
+        _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 46}})
+    _kept_time_or_skip({"faults": [], "ticks": 300, "timing": {"overruns": 45}})
     _kept_time_or_skip({"faults": ["FATAC 1 weight norm 21 above its bound 20"], "ticks": 300,
                         "timing": {"overruns": 0}})
