@@ -259,6 +259,10 @@ class Daemon:
             emulator_cfg = validate_config(data, source=f"{o.config} + faults")
         hal, self.rig = open_backend(o.backend, self.cfg, daq=o.daq if o.backend == "ni" else None,
                                      seed=o.seed, emulator_cfg=emulator_cfg)
+        if getattr(hal, "posted_di", False):
+            # the ni backend's DI lines (e-stop, limits) come from a read posted with the last
+            # tick's writes: after a stall longer than two periods it reads them afresh instead
+            hal.di_max_age_s = 2.0 * self.dt
         return hal
 
     def request_stop(self, reason: str) -> None:

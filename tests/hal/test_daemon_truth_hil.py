@@ -30,6 +30,8 @@ def test_a_hil_run_is_scored_over_the_control_channel(tmp_path, cfg, held_server
     must not lose the score of what was tracked before it."""
     port, _ = held_server
     d, s = _ni_run(tmp_path, cfg, port)
+    # the posted DI lines (e-stop, limits) are never used more than two periods old
+    assert d.hal.posted_di and d.hal.di_max_age_s == pytest.approx(2.0 * d.dt)
     assert d.metrics.tracked > 0, s["faults"]  # the approach (10 ticks) ended
     assert s["rmse_true_source"] == f"emulator truth record over the control channel (127.0.0.1:{port})"
     held = np.array(cfg.simulation.initial_midpoint)
