@@ -7,9 +7,10 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from hal_testing import CONFIG, start_cli, stop_cli
+from hal_testing import CONFIG, AfterPostedWrites, start_cli, stop_cli
 
 from coopbeam_rt.configuration import RigConfig, load_config
+from hal.backends.ni import NiIO
 from hal.emulator_control import ControlClient
 
 
@@ -48,3 +49,23 @@ def held_server() -> Iterator[tuple[int, ControlClient]]:
         ctl.close()
         code, out, err = stop_cli(p)
         assert code == 0, (out, err)
+
+
+@pytest.fixture()
+def ni(cfg, held_server):
+    """(make, ctl) on the module's held emulator: ``make(**options)`` an NiIO over gRPC (closed
+    at the end, after which no task may be left on the server; the e-stop is released again),
+    ``ctl`` its control client, waiting for posted writes before it reads the emulator."""
+    port, ctl = held_server
+    made: list[NiIO] = []
+
+    def make(**kw) -> NiIO:
+        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}", **kw)
+        made.append(io)
+        return io
+
+    yield make, AfterPostedWrites(ctl, made)
+    for io in made:
+        io.close()
+    ctl.estop(False, button=1)
+    assert ctl.stats()["sessions"] == [], "every task cleared on the server"

@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 import pytest
-from hal_testing import AfterPostedWrites, outputs_safe
+from hal_testing import outputs_safe
 
 from hal.backends.ni import NiIO
 from hal.base import HalError, State
@@ -24,23 +24,6 @@ from hal.frame import Command
 pytestmark = pytest.mark.hil  # the ni backend over gRPC against an emulated DAQ server
 
 DEVICE_REMOVED = -200045
-
-
-@pytest.fixture()
-def ni(cfg, held_server):
-    port, ctl = held_server
-    made: list[NiIO] = []
-
-    def make(**kw) -> NiIO:
-        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}", **kw)
-        made.append(io)
-        return io
-
-    yield make, AfterPostedWrites(ctl, made)
-    for io in made:
-        io.close()
-    ctl.estop(False, button=1)
-    assert ctl.stats()["sessions"] == [], "every task cleared on the server"
 
 
 def settled(ctl) -> None:

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from hal_testing import AfterPostedWrites, arm_stopped, hall_error_bound, outputs_safe
+from hal_testing import arm_stopped, hall_error_bound, outputs_safe
 
 from hal.backends.ni import NiIO, parse_daq
 from hal.base import HalError, State
@@ -27,22 +27,6 @@ from sim_rig.daq.grpc import held_pose
 pytestmark = pytest.mark.hil  # the ni backend over gRPC against an emulated DAQ server
 
 DEVICE_REMOVED = -200045
-
-
-@pytest.fixture()
-def ni(cfg, held_server):
-    port, ctl = held_server
-    made: list[NiIO] = []
-
-    def make(**kw) -> NiIO:
-        io = NiIO(cfg, daq=f"grpc://127.0.0.1:{port}", **kw)
-        made.append(io)
-        return io
-
-    yield make, AfterPostedWrites(ctl, made)
-    for io in made:
-        io.close()
-    assert ctl.stats()["sessions"] == [], "every task cleared on the server"
 
 
 def test_posted_writes_fault_on_a_removed_daq_too_and_the_other_device_goes_safe(cfg, ni):
