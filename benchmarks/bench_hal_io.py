@@ -74,44 +74,19 @@ def _proc_cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _rounds(io, n: int, rate_hz: float, warmup: int = 200) -> np.ndarray:
-    c = Command()
-    for k in range(warmup):
-        _command(k, c)
-        io.read()
-        io.write(c)
-    out = np.empty(n, dtype=np.int64)
-    clock = time.perf_counter_ns
-    period = int(1e9 / rate_hz) if rate_hz > 0 else 0
-    with collector_frozen():  # as in the loop
-        nxt = clock()
-        for k in range(n):
-            _command(warmup + k, c)
-            t0 = clock()
-            io.read()
-            io.write(c)
-            out[k] = clock() - t0
-            if period:
-                nxt += period
-                delay = nxt - clock()
-                if delay > 0:
-                    time.sleep(delay / 1e9)
-                else:
-                    nxt = clock()
-    return out
-
-
-def _pings(ctl, n: int, rate_hz: float) -> np.ndarray:
-    """The bare RPC round trip: one unary call of the control channel (``ping``), paced and
-    timed as the rounds are."""
+def _paced(n: int, rate_hz: float, before, timed) -> np.ndarray:
+    """``n`` calls of ``timed()`` (each after an untimed ``before(k)``), paced at ``rate_hz``
+    (a sleep to the next absolute deadline; 0: back to back) with the collector frozen as in the
+    loop; their durations in ns."""
     out = np.empty(n, dtype=np.int64)
     clock = time.perf_counter_ns
     period = int(1e9 / rate_hz) if rate_hz > 0 else 0
     with collector_frozen():
         nxt = clock()
         for k in range(n):
+            before(k)
             t0 = clock()
-            ctl.call("ping")
+            timed()
             out[k] = clock() - t0
             if period:
                 nxt += period
@@ -121,6 +96,26 @@ def _pings(ctl, n: int, rate_hz: float) -> np.ndarray:
                 else:
                     nxt = clock()
     return out
+
+
+def _rounds(io, n: int, rate_hz: float, warmup: int = 200) -> np.ndarray:
+    c = Command()
+    for k in range(warmup):
+        _command(k, c)
+        io.read()
+        io.write(c)
+
+    def round_trip() -> None:
+        io.read()
+        io.write(c)
+
+    return _paced(n, rate_hz, lambda k: _command(warmup + k, c), round_trip)
+
+
+def _pings(ctl, n: int, rate_hz: float) -> np.ndarray:
+    """The bare RPC round trip: one unary call of the control channel (``ping``), paced and
+    timed as the rounds are."""
+    return _paced(n, rate_hz, lambda k: None, lambda: ctl.call("ping"))
 
 
 def bench_sim(cfg, rounds: int) -> dict:

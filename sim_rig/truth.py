@@ -61,17 +61,9 @@ __all__ = ["FRICTION_FIELDS", "HallTruth", "RigTruth", "TruthError"]
 #: MotorParams fields perturbed as friction, by name; the ones MotorParams lacks are skipped
 FRICTION_FIELDS = ("coulomb_friction", "viscous_friction", "static_friction")
 _CONSTANT_FIELDS = ("resistance", "torque_constant", "back_emf_constant")
-#: MotorParams field -> truth key suffix (units in the key)
+#: MotorParams field -> key suffix (units in the key): of the truth's keys, and of the emulator's
+#: hardware anchor (wiring.emulation.hardware.motors), which use the same names
 MOTOR_KEYS = {
-    "resistance": "resistance_ohm",
-    "torque_constant": "torque_constant_n_m_per_a",
-    "back_emf_constant": "back_emf_v_s_per_rad",
-    "gear_ratio": "gear_ratio",
-    "coulomb_friction": "coulomb_friction_n_m",
-    "viscous_friction": "viscous_friction_n_m_s_per_rad",
-    "static_friction": "static_friction_n_m",
-}
-_ANCHOR_KEYS = {  # MotorParams field -> EmulatedMotor key
     "resistance": "resistance_ohm",
     "torque_constant": "torque_constant_n_m_per_a",
     "back_emf_constant": "back_emf_v_s_per_rad",
@@ -180,7 +172,7 @@ class RigTruth:
         bases = []
         for i, m in enumerate(default_motors()):
             kw: dict[str, float] = {}
-            for f, k in _ANCHOR_KEYS.items():
+            for f, k in MOTOR_KEYS.items():
                 v = getattr(hw, k)
                 if f in have and v is not None:
                     kw[f] = float(v[i % 3]) if isinstance(v, tuple) else float(v)

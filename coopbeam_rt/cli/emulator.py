@@ -132,16 +132,7 @@ def _no_command(parser: argparse.ArgumentParser) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM; exit 0 after a clean stop."""
-    from coopbeam_rt.configuration import ConfigError, load_config
-
-    try:
-        cfg = load_config(args.config)
-    except ConfigError:
-        raise
-    except OSError as exc:
-        raise UserError(f"{args.config}: {exc.strerror or exc}") from None
-    if cfg.wiring is None:
-        raise UserError(f"{args.config}: no wiring section: the emulator needs the channel map")
+    cfg = _load(args.config)
     if args.workers < 1:
         raise UserError(f"--workers: expected at least 1, got {args.workers}")
 

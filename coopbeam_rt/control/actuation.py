@@ -139,8 +139,9 @@ class DriveModel:
 
     @property
     def saturated(self) -> list[bool]:
-        """Per arm: did the last :meth:`duty_rows` call have to limit its command?"""
-        return list(self._sat)
+        """Per arm: did the last :meth:`duty_rows` call have to limit its command? (The model's
+        own list, updated in place by every call: the daemon reads it each tick; copy to keep.)"""
+        return self._sat
 
     def duty_rows(self, torque: list, speed: list) -> list[list[float]]:
         """:meth:`duty` for the loop: rows of floats in (per arm 3 torques, 3 reference

@@ -141,3 +141,17 @@ class AfterPostedWrites(ControlClient):
 
     def close(self) -> None:
         pass  # the fixture closes the real client
+
+
+def started(make: Any, duty: float = 0.3) -> tuple[Any, Any]:
+    """(io, command): ``make()`` configured and active, one read and one write of a constant
+    ``duty`` on every joint done (the set-up of the ni tests that start from a driving HAL)."""
+    from hal.frame import Command
+
+    io = make().configure()
+    io.activate()
+    c = Command()
+    c.duty[:] = duty
+    io.read()
+    io.write(c)
+    return io, c

@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 import pytest
-from hal_testing import outputs_safe
+from hal_testing import outputs_safe, started
 
 from hal.backends.ni import NiIO
 from hal.base import HalError, State
@@ -123,12 +123,7 @@ def _daq_error(code: int):
 
 def test_a_posted_di_read_failure_is_the_next_calls_halerror_with_its_code(ni):
     make, ctl = ni
-    io = make().configure()
-    io.activate()
-    c = Command()
-    c.duty[:] = 0.3
-    io.read()
-    io.write(c)
+    io, c = started(make)
     io.wait_posted()
     io.read()
     dev = io._io[1]
@@ -154,12 +149,7 @@ def test_a_daq_removed_between_ticks_fails_the_posted_di_read_and_the_next_call_
     after the read, before the write: that DI read fails, and the next call (here the next
     write) raises it with its code, after the safe levels went to the other device."""
     make, ctl = ni
-    io = make().configure()
-    io.activate()
-    c = Command()
-    c.duty[:] = 0.3
-    io.read()
-    io.write(c)
+    io, c = started(make)
     io.read()
     io.wait_posted()
     fid = ctl.remove_daq("Dev2")

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from hal_testing import arm_stopped, hall_error_bound, outputs_safe
+from hal_testing import arm_stopped, hall_error_bound, outputs_safe, started
 
 from hal.backends.ni import NiIO, parse_daq
 from hal.base import HalError, State
@@ -67,12 +67,7 @@ def test_posted_writes_fault_on_a_removed_daq_too_and_the_other_device_goes_safe
 
 def test_one_round_is_one_call_per_device_and_kind_nothing_requeried(cfg, ni):
     make, ctl = ni
-    io = make().configure()
-    io.activate()
-    c = Command()
-    c.duty[:] = 0.3
-    io.read()
-    io.write(c)
+    io, c = started(make)
     before = ctl.stats()["rpc_counts"]
     calls0 = io.calls
     n = 40

@@ -410,13 +410,23 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
     _WRITE_DO_OK = pb.WriteDigitalLinesResponse(samps_per_chan_written=1)
     _WRITE_CTR_OK = pb.WriteCtrFreqScalarResponse()
 
+    def _fast_read(self, task_name: str, kind: str, n_samps: int, room: int, buf_attr: str) -> Any:
+        """The per-tick read of a session whose every check is known to pass (the task exists,
+        is of ``kind``, one sample asked, the reply fits, its buffer sized by an earlier call):
+        its buffer, filled; None sends the call down the general path (which raises the errors)."""
+        s = self.sessions.get(task_name)
+        if s is None or s.task.kind != kind or n_samps not in (1, _READ_ALL_AVAILABLE):
+            return None
+        buf = getattr(s, buf_attr)
+        if buf.shape[0] != len(s.task._chans) or room < buf.shape[0]:
+            return None
+        s.task.read(out=buf)
+        return buf
+
     def read_analog_f64(self, req: pb.ReadAnalogF64Request) -> pb.ReadAnalogF64Response:
-        s = self.sessions.get(req.task.name)
-        if s is not None and s.task.kind == "ai" and req.num_samps_per_chan in (1, _READ_ALL_AVAILABLE):
-            buf = s.buf
-            if buf.shape[0] == len(s.task._chans) and req.array_size_in_samps >= buf.shape[0]:
-                s.task.read(out=buf)
-                return pb.ReadAnalogF64Response(read_array=buf.tolist(), samps_per_chan_read=1)
+        buf = self._fast_read(req.task.name, "ai", req.num_samps_per_chan, req.array_size_in_samps, "buf")
+        if buf is not None:
+            return pb.ReadAnalogF64Response(read_array=buf.tolist(), samps_per_chan_read=1)
         return self._read_analog_f64(req)
 
     def _read_analog_f64(self, req: pb.ReadAnalogF64Request) -> pb.ReadAnalogF64Response:
@@ -441,13 +451,10 @@ class DaqServicer(pb_grpc.NiDAQmxServicer):
         return pb.ReadAnalogScalarF64Response(status=0, value=float(s.task.read()[0]))
 
     def read_digital_lines(self, req: pb.ReadDigitalLinesRequest) -> pb.ReadDigitalLinesResponse:
-        s = self.sessions.get(req.task.name)
-        if s is not None and s.task.kind == "di" and req.num_samps_per_chan in (1, _READ_ALL_AVAILABLE):
-            buf = s.buf_bool
-            if buf.shape[0] == len(s.task._chans) and req.array_size_in_bytes >= buf.shape[0]:
-                s.task.read(out=buf)
-                return pb.ReadDigitalLinesResponse(read_array=buf.tobytes(), samps_per_chan_read=1,
-                                                   num_bytes_per_samp=1)
+        buf = self._fast_read(req.task.name, "di", req.num_samps_per_chan, req.array_size_in_bytes, "buf_bool")
+        if buf is not None:
+            return pb.ReadDigitalLinesResponse(read_array=buf.tobytes(), samps_per_chan_read=1,
+                                               num_bytes_per_samp=1)
         return self._read_digital_lines(req)
 
     def _read_digital_lines(self, req: pb.ReadDigitalLinesRequest) -> pb.ReadDigitalLinesResponse:
